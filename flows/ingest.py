@@ -1,0 +1,168 @@
+"""Prefect flow `ingest`: one mapped task per take, committing each take atomically to the warehouse."""
+from __future__ import annotations
+
+import flows.settings  # noqa: F401  (environment first)
+
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+from prefect import flow, task, unmapped
+from prefect.cache_policies import NO_CACHE
+from prefect.futures import as_completed
+from prefect.task_runners import ThreadPoolTaskRunner
+
+from gesturedb import PIPELINE_VERSION
+from pipeline.errors import InputError
+from pipeline.sources import TakeSource, discover_takes, sha256_file
+from pipeline.take import IngestOptions, commit_id_for, process_take
+from warehouse.catalog import build_catalog
+from warehouse.rows import error_table, skeleton_table, take_tables
+from warehouse.store import Warehouse
+
+
+@dataclass
+class TakeOutcome:
+    """What happened to one take in one ingest run."""
+
+    take_id: str
+    status: str  # ok, skipped, failed
+    message: str = ""
+    source_frames: int = 0
+    n_frames: int = 0
+    seconds: float = 0.0
+    warnings: int = 0
+
+
+@dataclass
+class IngestSummary:
+    """Counts of one ingest run, plus every take's outcome."""
+
+    warehouse: str
+    outcomes: list[TakeOutcome] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def count(self, status: str) -> int:
+        return sum(o.status == status for o in self.outcomes)
+
+    @property
+    def line(self) -> str:
+        return (f"ingest: {len(self.outcomes)} takes: {self.count('ok')} ok, {self.count('skipped')} skipped, "
+                f"{self.count('failed')} failed in {self.seconds:.1f} s -> {self.warehouse}")
+
+
+def _retry_on_io(task, task_run, state) -> bool:
+    # Bad input will fail the same way again; only I/O trouble (network disks, files in flux) is retried.
+    exc = state.result(raise_on_failure=False)
+    return isinstance(exc, OSError)
+
+
+def _error_rows(source: TakeSource, exc: BaseException, severity: str, attempt: str | None,
+                file: str | None = None, stage: str | None = None, message: str | None = None) -> list[dict]:
+    return [{"take_id": source.take_id, "file": file or getattr(exc, "path", "") or "",
+             "stage": stage or getattr(exc, "stage", "io"), "error_class": type(exc).__name__,
+             "message": message or str(exc), "severity": severity, "attempt_commit_id": attempt,
+             "pipeline_version": PIPELINE_VERSION, "at": datetime.now(timezone.utc)}]
+
+
+def _speaker_id(source: TakeSource) -> int:
+    head = source.take_id.split("_", 1)[0]
+    if head.isdigit():
+        return int(head)
+    return int(source.speaker_dir) if source.speaker_dir.isdigit() else 0
+
+
+@task(name="ingest-take", task_run_name="ingest-{source.take_id}", retries=2, retry_delay_seconds=0.5,
+      retry_condition_fn=_retry_on_io, cache_policy=NO_CACHE)
+def ingest_take(source: TakeSource, warehouse_root: str, options: IngestOptions,
+                committed: dict[str, str], failed_before: dict[str, str]) -> TakeOutcome:
+    """Parse one take and commit it, or record why it failed; skip it when its sources are unchanged."""
+    t0 = time.perf_counter()
+    wh = Warehouse(warehouse_root)
+    hashes = {role: (sha256_file(p) if p is not None else None) for role, p in source.files.items()}
+    commit_id = commit_id_for(hashes, options, PIPELINE_VERSION)
+    if committed.get(source.take_id) == commit_id:
+        return TakeOutcome(source.take_id, "skipped", "unchanged", seconds=time.perf_counter() - t0)
+    if failed_before.get(source.take_id) == commit_id:
+        return TakeOutcome(source.take_id, "skipped", "failed before, sources unchanged",
+                           seconds=time.perf_counter() - t0)
+    speaker = _speaker_id(source)
+    try:
+        take = process_take(source, options)
+    except InputError as exc:
+        wh.record_errors(speaker, source.take_id, error_table(_error_rows(source, exc, "error", commit_id)))
+        return TakeOutcome(source.take_id, "failed", str(exc), seconds=time.perf_counter() - t0)
+    tables = take_tables(take, hashes, commit_id, datetime.now(timezone.utc))
+    wh.write_skeleton(speaker, take.skeleton.skeleton_id, skeleton_table(take.skeleton, source.take_id))
+    wh.commit_take(speaker, source.take_id, commit_id, tables)
+    if take.warnings:
+        rows = [r for w in take.warnings for r in _error_rows(source, Warning(w.message), "warning", commit_id,
+                                                              file=w.file, stage=w.stage, message=w.message)]
+        wh.record_errors(speaker, source.take_id, error_table(rows))
+    return TakeOutcome(source.take_id, "ok", "; ".join(w.message for w in take.warnings),
+                       source_frames=take.source_frames, n_frames=take.n_frames,
+                       seconds=time.perf_counter() - t0, warnings=len(take.warnings))
+
+
+def _failed_before(wh: Warehouse) -> dict[str, str]:
+    errors = wh.read("ingest_errors", ["take_id", "severity", "stage", "attempt_commit_id", "at"])
+    rows = sorted(zip(*(errors.column(c).to_pylist() for c in errors.column_names)), key=lambda r: r[4])
+    latest: dict[str, str] = {}
+    for take_id, severity, stage, attempt, _ in rows:  # one row per failure event, not per frame
+        if severity == "error" and stage != "io" and attempt:
+            latest[take_id] = attempt
+    return latest
+
+
+def _progress_line(i: int, n: int, o: TakeOutcome) -> str:
+    width = len(str(n))
+    detail = (f"{o.source_frames} -> {o.n_frames} frames" if o.status == "ok" else o.message)
+    warn = f"  ({o.warnings} warning{'s' * (o.warnings != 1)})" if o.warnings else ""
+    return f"[{i:>{width}}/{n}] {o.status:<7} {o.take_id:<24} {detail}{warn}  {o.seconds:.2f} s"
+
+
+@flow(name="ingest", log_prints=False, task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 1))
+def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split_rule: str = "beat",
+           rotation_convention: str = "physical", retry_failed: bool = False,
+           quiet: bool = False) -> IngestSummary:
+    """Ingest every take under a BEAT folder into the warehouse, skipping unchanged takes."""
+    t0 = time.perf_counter()
+    options = IngestOptions(rotation_convention=rotation_convention, split_rule=split_rule)
+    wh = Warehouse(warehouse)
+    summary = IngestSummary(str(wh.root))
+    with wh.write_lock():
+        wh.vacuum()
+        sources = discover_takes(source, set(speakers) if speakers else None)
+        committed = wh.committed_commits()
+        failed_before = {} if retry_failed else _failed_before(wh)
+        futures = list(ingest_take.map(sources, unmapped(str(wh.root)), unmapped(options),
+                                       unmapped(committed), unmapped(failed_before))) if sources else []
+        by_future = dict(zip(futures, sources))
+        for i, fut in enumerate(as_completed(futures), 1):
+            result = fut.result(raise_on_failure=False)
+            if isinstance(result, BaseException):
+                src = by_future[fut]
+                wh.record_errors(_speaker_id(src), src.take_id, error_table(_error_rows(src, result, "error", None)))
+                result = TakeOutcome(src.take_id, "failed", f"{type(result).__name__}: {result}")
+            summary.outcomes.append(result)
+            if not quiet:
+                print(_progress_line(i, len(futures), result), file=sys.stderr, flush=True)
+        build_catalog(wh)
+    summary.outcomes.sort(key=lambda o: o.take_id)
+    summary.seconds = time.perf_counter() - t0
+    if not quiet:
+        print(summary.line, file=sys.stderr, flush=True)
+    return summary
+
+
+def run_ingest(source: str | Path, warehouse: str | Path, workers: int = 0, **kwargs) -> IngestSummary:
+    """Run the ingest flow with gesturedb's Prefect settings and a thread pool of `workers`."""
+    from flows.settings import flow_settings
+
+    workers = workers or os.cpu_count() or 1
+    with flow_settings():
+        return ingest.with_options(task_runner=ThreadPoolTaskRunner(max_workers=workers))(
+            source=str(source), warehouse=str(warehouse), **kwargs)

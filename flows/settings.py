@@ -1,0 +1,19 @@
+"""Prefect settings every gesturedb flow runs under (no telemetry, no heartbeat wait)."""
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+from typing import Iterator
+
+# Set before Prefect is imported anywhere: the machine has no internet and must not try to reach it.
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+os.environ.setdefault("DO_NOT_TRACK", "1")
+
+
+@contextmanager
+def flow_settings() -> Iterator[None]:
+    """Run flows without the per-run heartbeat wait."""
+    from prefect.settings import PREFECT_FLOWS_HEARTBEAT_FREQUENCY, temporary_settings
+
+    with temporary_settings(updates={PREFECT_FLOWS_HEARTBEAT_FREQUENCY: None}):
+        yield

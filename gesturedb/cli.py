@@ -1,0 +1,147 @@
+"""The `gesturedb` command: ingest, demo, sql and schedule."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+EPILOG = "Run `gesturedb COMMAND --help` for each command's options. README.md has ready SQL queries."
+
+
+def _speakers(text: str) -> list[int]:
+    try:
+        return [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speakers takes comma-separated speaker ids like 2,10, not {text!r}")
+
+
+def _add_ingest_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--warehouse", required=True, type=Path, help="warehouse folder (created if absent)")
+    p.add_argument("--workers", type=int, default=0, help="takes processed at once (default: CPU count)")
+    p.add_argument("--quiet", action="store_true", help="print only errors")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="gesturedb", epilog=EPILOG,
+        description="BEAT mocap, audio and words -> a versioned Parquet warehouse with a DuckDB catalog, "
+                    "for QPGesture-style gesture search.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("ingest", help="ingest a BEAT folder into the warehouse",
+                       description="Ingest every take under SOURCE (<SOURCE>/<speaker>/<take>.{bvh,wav,TextGrid,"
+                                   "txt,csv}) as a Prefect flow: one task per take, each committed atomically; "
+                                   "unchanged takes are skipped, changed ones replaced, bad ones recorded in "
+                                   "ingest_errors while the rest go on.")
+    p.add_argument("source", type=Path, help="BEAT root folder")
+    _add_ingest_options(p)
+    p.add_argument("--speakers", type=_speakers, help="only these speaker ids, e.g. 2,10")
+    p.add_argument("--split-rule", choices=["beat", "qpgesture"], default="beat",
+                   help="beat: BEAT's official split, as time ranges (default); qpgesture: QPGesture's "
+                        "name rule (81_86 excluded, 103 test, 111 val, else train)")
+    p.add_argument("--rotation-convention", choices=["physical", "qpgesture"], default="physical",
+                   help="physical: each joint's Euler channels in file order (default); qpgesture: scipy 'ZXY' "
+                        "on BEAT's XYZ triples, as QPGesture's released code did (for its checkpoints)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="also retry takes that failed before with the same sources")
+
+    p = sub.add_parser("demo", help="generate the built-in demo corpus and ingest it",
+                       description="Write a small BEAT-format corpus (speakers 2 and 10, about a minute per take, "
+                                   "motion that follows the audio) and ingest it end to end.")
+    _add_ingest_options(p)
+    p.add_argument("--corpus", type=Path, help="where to write the corpus (default: WAREHOUSE/demo_corpus)")
+
+    p = sub.add_parser("sql", help="run SQL against the warehouse catalog",
+                       description="Run one SQL statement on WAREHOUSE/catalog.duckdb (read-only). Views: takes, "
+                                   "splits, skeletons, poses, audio, words, annotations, ingest_errors, "
+                                   "split_minutes, speaker_minutes, error_summary, open_errors.")
+    p.add_argument("query", help='e.g. "SELECT * FROM split_minutes"')
+    p.add_argument("--warehouse", required=True, type=Path, help="warehouse folder")
+    p.add_argument("--format", choices=["table", "csv", "json"], default="table", help="output format")
+    p.add_argument("--max-rows", type=int, default=40, help="rows shown in table format")
+
+    p = sub.add_parser("schedule", help="ingest a growing folder on a cron schedule (needs a Prefect server)",
+                       description="Register a Prefect deployment of the ingest flow on a cron schedule and serve "
+                                   "it from this process. Start `prefect server start` first and set "
+                                   "PREFECT_API_URL (README, 'Scheduled ingest').")
+    p.add_argument("source", type=Path, help="BEAT root folder to watch")
+    p.add_argument("--warehouse", required=True, type=Path, help="warehouse folder")
+    p.add_argument("--cron", required=True, help='cron expression, e.g. "*/30 * * * *"')
+    p.add_argument("--name", help="deployment name (default: ingest-<source path>)")
+    p.add_argument("--speakers", type=_speakers, help="only these speaker ids")
+    p.add_argument("--split-rule", choices=["beat", "qpgesture"], default="beat")
+    p.add_argument("--rotation-convention", choices=["physical", "qpgesture"], default="physical")
+    return parser
+
+
+def _print_result(table, fmt: str, max_rows: int) -> None:
+    if fmt == "csv":
+        import pyarrow.csv as pacsv
+
+        pacsv.write_csv(table, sys.stdout.buffer)
+    elif fmt == "json":
+        import json
+
+        print(json.dumps(table.to_pylist(), default=str, indent=1))
+    else:
+        import duckdb
+
+        con = duckdb.connect()
+        con.register("result", table)
+        con.sql("SELECT * FROM result").show(max_rows=max_rows, max_width=200)
+        print(f"({table.num_rows} row{'s' * (table.num_rows != 1)})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script."""
+    args = build_parser().parse_args(argv)
+    from warehouse.store import WarehouseBusy
+    if not getattr(args, "verbose", False):
+        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+    try:
+        if args.command == "ingest":
+            from flows.ingest import run_ingest
+
+            summary = run_ingest(args.source, args.warehouse, workers=args.workers, speakers=args.speakers,
+                                 split_rule=args.split_rule, rotation_convention=args.rotation_convention,
+                                 retry_failed=args.retry_failed, quiet=args.quiet)
+            return 1 if summary.count("failed") else 0
+        if args.command == "demo":
+            from flows.demo import run_demo
+
+            summary = run_demo(args.warehouse, args.corpus, workers=args.workers, quiet=args.quiet)
+            if not args.quiet:
+                from warehouse.catalog import query
+                from warehouse.store import Warehouse
+
+                _print_result(query(Warehouse(args.warehouse), "SELECT * FROM split_minutes"), "table", 40)
+                print(f'next: gesturedb sql --warehouse {args.warehouse} "SELECT * FROM takes"')
+            return 1 if summary.count("failed") else 0
+        if args.command == "sql":
+            from warehouse.catalog import query
+            from warehouse.store import Warehouse
+
+            _print_result(query(Warehouse(args.warehouse), args.query), args.format, args.max_rows)
+            return 0
+        if args.command == "schedule":
+            from flows.schedule import serve_ingest
+
+            serve_ingest(str(args.source.resolve()), str(args.warehouse.resolve()), args.cron, args.name,
+                         speakers=args.speakers, split_rule=args.split_rule,
+                         rotation_convention=args.rotation_convention)
+            return 0
+    except (FileNotFoundError, ValueError, WarehouseBusy) as exc:
+        print(f"gesturedb {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # duckdb errors and the like: one clear line, not a traceback
+        if type(exc).__module__.startswith(("duckdb", "_duckdb")):
+            print(f"gesturedb {args.command}: {exc}", file=sys.stderr)
+            return 2
+        raise
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Pure stages: arrays in, arrays out. No Prefect, no storage."""

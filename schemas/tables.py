@@ -1,0 +1,153 @@
+"""Table definitions: Arrow schemas, versions and column docs for every Parquet table."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pyarrow as pa
+
+ROTMAT_DIM = 135  # 15 upper-body joints x row-major 3x3
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """One table: the columns stored in its Parquet files, its version and its layout."""
+
+    name: str
+    version: int
+    doc: str
+    columns: tuple[tuple[str, pa.DataType, str], ...]  # (name, type, doc); the partition column excluded
+    partition: str = "speaker_id"  # hive key, from the folder name, never inside the files
+    per_take: bool = True          # rows belong to one take commit and are replaced with it
+
+    @property
+    def schema(self) -> pa.Schema:
+        meta = {b"gesturedb.table": self.name.encode(), b"gesturedb.version": str(self.version).encode()}
+        return pa.schema([pa.field(n, t) for n, t, _ in self.columns], metadata=meta)
+
+    @property
+    def column_names(self) -> list[str]:
+        return [n for n, _, _ in self.columns]
+
+
+_ts = pa.timestamp("us", tz="UTC")
+
+TAKES = TableSpec("takes", 1, "One row per committed take: identity, timing and source fingerprints.", (
+    ("take_id", pa.string(), "BEAT take name, e.g. 2_scott_0_1_1"),
+    ("speaker_name", pa.string(), "speaker name from the take name"),
+    ("recording_type", pa.int8(), "0/1 English speech/conversation, 2/3 Chinese, 4/5 Spanish, 6/7 Japanese"),
+    ("language", pa.string(), "language of the recording type"),
+    ("is_conversation", pa.bool_(), "odd recording types are conversations"),
+    ("start_id", pa.int16(), "first sequence id in the take name"),
+    ("end_id", pa.int16(), "last sequence id in the take name"),
+    ("emotion", pa.string(), "emotion by speech take id; conversation takes are neutral"),
+    ("source_fps", pa.int16(), "BVH frame rate, round(1 / Frame Time)"),
+    ("source_frames", pa.int32(), "complete data lines in the BVH"),
+    ("header_frames", pa.int32(), "the BVH's Frames: header value"),
+    ("fps", pa.int16(), "frame rate of poses (60)"),
+    ("n_frames", pa.int32(), "frames in poses"),
+    ("duration_s", pa.float64(), "n_frames / fps"),
+    ("audio_duration_s", pa.float64(), "decoded audio length"),
+    ("audio_motion_diff_s", pa.float64(), "audio_duration_s - motion duration"),
+    ("audio_mismatch", pa.bool_(), "audio and motion lengths differ by more than 1 s"),
+    ("rotation_convention", pa.string(), "physical (channel-order Euler) or qpgesture (scipy ZXY on XYZ triples)"),
+    ("split_rule", pa.string(), "beat or qpgesture"),
+    ("skeleton_id", pa.string(), "skeletons.skeleton_id of this take's hierarchy"),
+    ("bvh_path", pa.string(), "source BVH path as given"),
+    ("bvh_sha256", pa.string(), "sha256 of the BVH"),
+    ("wav_sha256", pa.string(), "sha256 of the audio file"),
+    ("textgrid_sha256", pa.string(), "sha256 of the TextGrid"),
+    ("semantic_sha256", pa.string(), "sha256 of the semantic .txt, null when absent"),
+    ("emotion_sha256", pa.string(), "sha256 of the emotion .csv, null when absent"),
+    ("pipeline_version", pa.string(), "gesturedb pipeline version that wrote the take"),
+    ("commit_id", pa.string(), "hash of sources, options and pipeline version; rows of other tables carry it"),
+    ("ingested_at", _ts, "commit time"),
+))
+
+SPLITS = TableSpec("splits", 1, "Split membership as time ranges of takes (BEAT cuts some takes in halves).", (
+    ("take_id", pa.string(), "take"),
+    ("split", pa.string(), "train, val, test or excluded"),
+    ("start_s", pa.float64(), "range start, seconds"),
+    ("end_s", pa.float64(), "range end, seconds"),
+    ("split_rule", pa.string(), "rule that assigned it"),
+    ("commit_id", pa.string(), "take commit"),
+))
+
+SKELETONS = TableSpec("skeletons", 1, "Full BVH hierarchies, one row per joint, content-addressed by skeleton_id.", (
+    ("skeleton_id", pa.string(), "hash of names, parents, offsets, channels and End Sites"),
+    ("joint_index", pa.int16(), "joint position in BVH file order"),
+    ("joint", pa.string(), "joint name"),
+    ("parent_index", pa.int16(), "parent joint_index, -1 for the root"),
+    ("offset", pa.list_(pa.float64(), 3), "OFFSET (cm)"),
+    ("channels", pa.list_(pa.string()), "channel names in file order"),
+    ("channel_start", pa.int16(), "first motion column of this joint"),
+    ("end_site_offset", pa.list_(pa.float64(), 3), "End Site OFFSET of a leaf joint, else null"),
+    ("reference_values", pa.list_(pa.float32()), "this joint's channel values in the reference frame"),
+    ("frame_time", pa.float64(), "source frame time"),
+    ("source_take_id", pa.string(), "take whose data made the reference frame (per-channel median)"),
+), per_take=False)
+
+POSES = TableSpec("poses", 1, "Upper-body rotation matrices at 60 fps, one row per frame.", (
+    ("take_id", pa.string(), "take"),
+    ("frame", pa.int32(), "frame index at 60 fps"),
+    ("rotmat", pa.list_(pa.float32(), ROTMAT_DIM),
+     "15 joints (Spine..LeftHand) x row-major 3x3 local rotation"),
+    ("commit_id", pa.string(), "take commit"),
+))
+
+AUDIO = TableSpec("audio", 1, "Where each take's audio is and what it decodes to (samples stay in the source file).", (
+    ("take_id", pa.string(), "take"),
+    ("source_path", pa.string(), "audio path as given"),
+    ("sha256", pa.string(), "sha256 of the file"),
+    ("source_format", pa.string(), "real container sniffed from bytes (WAV, MP3, ...)"),
+    ("source_subtype", pa.string(), "sample encoding (PCM_16, PCM_24, FLOAT, ...)"),
+    ("source_sample_rate", pa.int32(), "rate in the file"),
+    ("source_channels", pa.int16(), "channels in the file"),
+    ("sample_rate", pa.int32(), "decoded rate (16000)"),
+    ("n_samples", pa.int64(), "decoded mono samples"),
+    ("duration_s", pa.float64(), "n_samples / sample_rate"),
+    ("commit_id", pa.string(), "take commit"),
+))
+
+WORDS = TableSpec("words", 1, "Word intervals from the TextGrid words tier (silences dropped).", (
+    ("take_id", pa.string(), "take"),
+    ("word_index", pa.int32(), "order within the take"),
+    ("word", pa.string(), "the word"),
+    ("start_s", pa.float64(), "start, seconds"),
+    ("end_s", pa.float64(), "end, seconds"),
+    ("commit_id", pa.string(), "take commit"),
+))
+
+ANNOTATIONS = TableSpec("annotations", 1, "BEAT semantic (.txt) and emotion (.csv) label intervals.", (
+    ("take_id", pa.string(), "take"),
+    ("kind", pa.string(), "semantic or emotion"),
+    ("label_index", pa.int32(), "order within the file"),
+    ("label", pa.string(), "semantic type or emotion name"),
+    ("start_s", pa.float64(), "start, seconds"),
+    ("end_s", pa.float64(), "end, seconds"),
+    ("score", pa.float64(), "label score"),
+    ("keywords", pa.string(), "semantic keywords, empty for emotion"),
+    ("commit_id", pa.string(), "take commit"),
+))
+
+INGEST_ERRORS = TableSpec("ingest_errors", 1, "Every take that failed or warned, append-only history.", (
+    ("take_id", pa.string(), "take (file stem when the name is not a BEAT name)"),
+    ("file", pa.string(), "the file at fault"),
+    ("stage", pa.string(), "bvh, audio, textgrid, annotations, name, motion, io"),
+    ("error_class", pa.string(), "exception class"),
+    ("message", pa.string(), "what is wrong"),
+    ("severity", pa.string(), "error (take not committed) or warning (committed, flagged)"),
+    ("attempt_commit_id", pa.string(), "commit id the attempt would have had; unchanged failures are not retried"),
+    ("pipeline_version", pa.string(), "pipeline version"),
+    ("at", _ts, "when"),
+), per_take=False)
+
+TABLES: dict[str, TableSpec] = {t.name: t for t in
+                                (TAKES, SPLITS, SKELETONS, POSES, AUDIO, WORDS, ANNOTATIONS, INGEST_ERRORS)}
+
+
+def table_spec(name: str) -> TableSpec:
+    """The spec of a table by name."""
+    try:
+        return TABLES[name]
+    except KeyError:
+        raise KeyError(f"no table {name!r}; tables are {', '.join(TABLES)}") from None

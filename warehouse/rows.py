@@ -1,0 +1,105 @@
+"""Build the Arrow tables of one take commit from a processed take, column by column."""
+from __future__ import annotations
+
+from datetime import datetime
+
+import numpy as np
+import pyarrow as pa
+
+from gesturedb import PIPELINE_VERSION
+from pipeline.take import ProcessedTake, Skeleton
+from schemas import table_spec
+from schemas.tables import ROTMAT_DIM
+
+
+def _table(name: str, columns: dict[str, object]) -> pa.Table:
+    spec = table_spec(name)
+    arrays = [pa.array(columns[n], type=t) if not isinstance(columns[n], pa.Array) else columns[n]
+              for n, t, _ in spec.columns]
+    return pa.Table.from_arrays(arrays, schema=spec.schema)
+
+
+def _repeat(value: object, n: int) -> list:
+    return [value] * n
+
+
+def take_tables(take: ProcessedTake, hashes: dict[str, str | None], commit_id: str,
+                ingested_at: datetime) -> dict[str, pa.Table]:
+    """The per-take tables (takes, splits, poses, audio, words, annotations) of one commit."""
+    name, tid = take.name, take.name.take_id
+    n = take.n_frames
+    flat = pa.array(np.ascontiguousarray(take.rotmat_60fps, np.float32).ravel(), pa.float32())
+    tables = {
+        "takes": _table("takes", {
+            "take_id": [tid], "speaker_name": [name.speaker_name], "recording_type": [name.recording_type],
+            "language": [name.language], "is_conversation": [name.is_conversation],
+            "start_id": [name.start_id], "end_id": [name.end_id], "emotion": [name.emotion],
+            "source_fps": [take.bvh_source_fps], "source_frames": [take.source_frames],
+            "header_frames": [take.header_frames], "fps": [60], "n_frames": [n],
+            "duration_s": [take.duration_s], "audio_duration_s": [take.audio.duration_s],
+            "audio_motion_diff_s": [take.audio_motion_diff_s],
+            "audio_mismatch": [abs(take.audio_motion_diff_s) > 1.0],
+            "rotation_convention": [take.options.rotation_convention],
+            "split_rule": [take.options.split_rule], "skeleton_id": [take.skeleton.skeleton_id],
+            "bvh_path": [str(take.source.path("bvh"))], "bvh_sha256": [hashes.get("bvh")],
+            "wav_sha256": [hashes.get("wav")], "textgrid_sha256": [hashes.get("textgrid")],
+            "semantic_sha256": [hashes.get("semantic")], "emotion_sha256": [hashes.get("emotion")],
+            "pipeline_version": [PIPELINE_VERSION], "commit_id": [commit_id], "ingested_at": [ingested_at]}),
+        "splits": _table("splits", {
+            "take_id": _repeat(tid, len(take.splits)), "split": [s.split for s in take.splits],
+            "start_s": [s.start_s for s in take.splits], "end_s": [s.end_s for s in take.splits],
+            "split_rule": _repeat(take.options.split_rule, len(take.splits)),
+            "commit_id": _repeat(commit_id, len(take.splits))}),
+        "poses": _table("poses", {
+            "take_id": _repeat(tid, n),
+            "frame": np.arange(n, dtype=np.int32),
+            "rotmat": pa.FixedSizeListArray.from_arrays(flat, ROTMAT_DIM),
+            "commit_id": _repeat(commit_id, n)}),
+        "audio": _table("audio", {
+            "take_id": [tid], "source_path": [str(take.source.path("wav"))], "sha256": [hashes.get("wav")],
+            "source_format": [take.audio.source_format], "source_subtype": [take.audio.source_subtype],
+            "source_sample_rate": [take.audio.source_sample_rate],
+            "source_channels": [take.audio.source_channels], "sample_rate": [take.audio.sample_rate],
+            "n_samples": [int(take.audio.samples.shape[0])], "duration_s": [take.audio.duration_s],
+            "commit_id": [commit_id]}),
+        "words": _table("words", {
+            "take_id": _repeat(tid, len(take.words)), "word_index": np.arange(len(take.words), dtype=np.int32),
+            "word": take.words, "start_s": take.word_starts, "end_s": take.word_ends,
+            "commit_id": _repeat(commit_id, len(take.words))}),
+    }
+    labels = take.annotations
+    if labels:
+        tables["annotations"] = _table("annotations", {
+            "take_id": _repeat(tid, sum(len(a.labels) for a in labels)),
+            "kind": [a.kind for a in labels for _ in a.labels],
+            "label_index": np.concatenate([np.arange(len(a.labels), dtype=np.int32) for a in labels]),
+            "label": [x for a in labels for x in a.labels],
+            "start_s": np.concatenate([a.starts for a in labels]),
+            "end_s": np.concatenate([a.ends for a in labels]),
+            "score": np.concatenate([a.scores for a in labels]),
+            "keywords": [x for a in labels for x in a.keywords],
+            "commit_id": _repeat(commit_id, sum(len(a.labels) for a in labels))})
+    return tables
+
+
+def skeleton_table(skeleton: Skeleton, source_take_id: str) -> pa.Table:
+    """One row per joint of a full hierarchy, with its reference channel values."""
+    j = len(skeleton.names)
+    widths = np.array([len(c) for c in skeleton.channels])
+    starts = np.concatenate([[0], np.cumsum(widths)[:-1]]).astype(np.int16)
+    end_sites: list[list[float] | None] = [None] * j
+    for parent, offset in zip(skeleton.end_site_parents.tolist(), skeleton.end_site_offsets.tolist()):
+        end_sites[parent] = offset
+    ref = skeleton.reference_row
+    return _table("skeletons", {
+        "skeleton_id": _repeat(skeleton.skeleton_id, j), "joint_index": np.arange(j, dtype=np.int16),
+        "joint": skeleton.names, "parent_index": skeleton.parents.astype(np.int16),
+        "offset": skeleton.offsets.tolist(), "channels": [list(c) for c in skeleton.channels],
+        "channel_start": starts, "end_site_offset": end_sites,
+        "reference_values": [ref[s:s + w].tolist() for s, w in zip(starts, widths)],
+        "frame_time": _repeat(skeleton.frame_time, j), "source_take_id": _repeat(source_take_id, j)})
+
+
+def error_table(rows: list[dict]) -> pa.Table:
+    """ingest_errors rows from dicts with the table's column names."""
+    return _table("ingest_errors", {n: [r[n] for r in rows] for n in table_spec("ingest_errors").column_names})
