@@ -91,7 +91,6 @@ def _print_result(table, fmt: str, max_rows: int) -> None:
         con = duckdb.connect()
         con.register("result", table)
         con.sql("SELECT * FROM result").show(max_rows=max_rows, max_width=200)
-        print(f"({table.num_rows} row{'s' * (table.num_rows != 1)})")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,13 +22,13 @@ SUMMARY_VIEWS = {
         FROM takes GROUP BY ALL ORDER BY speaker_id""",
     "error_summary": """
         SELECT severity, stage, error_class, count(*) AS events, count(DISTINCT take_id) AS takes,
-               max(at) AS last_at, any_value(message) AS example
+               max("at") AS last_at, any_value(message) AS example
         FROM ingest_errors GROUP BY ALL ORDER BY severity, events DESC""",
     "open_errors": """
         SELECT e.* FROM ingest_errors e
         WHERE e.severity = 'error'
-          AND NOT EXISTS (SELECT 1 FROM takes t WHERE t.take_id = e.take_id AND t.ingested_at > e.at)
-        ORDER BY e.at DESC""",
+          AND NOT EXISTS (SELECT 1 FROM takes t WHERE t.take_id = e.take_id AND t.ingested_at > e."at")
+        ORDER BY e."at" DESC""",
 }
 
 
@@ -47,7 +47,7 @@ def _sql_type(t: pa.DataType) -> str:
 def _source_sql(spec: TableSpec, has_files: bool) -> str:
     if not has_files:
         # A typed empty relation keeps queries valid before the first file of a table exists.
-        cols = ", ".join(f"CAST(NULL AS {_sql_type(t)}) AS {n}" for n, t, _ in spec.columns)
+        cols = ", ".join(f'CAST(NULL AS {_sql_type(t)}) AS "{n}"' for n, t, _ in spec.columns)
         return f"SELECT {cols}, CAST(NULL AS INTEGER) AS speaker_id WHERE false"
     return (f"SELECT * FROM read_parquet('{spec.name}/*/*.parquet', hive_partitioning = true, "
             f"hive_types = {{'speaker_id': INTEGER}}, union_by_name = true)")
@@ -71,7 +71,7 @@ def build_catalog(warehouse: Warehouse) -> Path:
             con.execute(f"CREATE OR REPLACE VIEW {name} AS {source}")
             con.execute(f"COMMENT ON VIEW {name} IS '{_quote(f'{spec.doc} (schema v{spec.version})')}'")
             for col, _, doc in spec.columns:
-                con.execute(f"COMMENT ON COLUMN {name}.{col} IS '{_quote(doc)}'")
+                con.execute(f"COMMENT ON COLUMN {name}.\"{col}\" IS '{_quote(doc)}'")
         for name, sql in SUMMARY_VIEWS.items():
             con.execute(f"CREATE OR REPLACE VIEW {name} AS {sql}")
         con.execute("CREATE OR REPLACE TABLE schema_versions (table_name VARCHAR, version INTEGER, doc VARCHAR)")
@@ -96,7 +96,7 @@ def query(warehouse: Warehouse, sql: str) -> pa.Table:
     """Run one SQL statement against the catalog and return its result as Arrow."""
     con = connect(warehouse)
     try:
-        return con.sql(sql).fetch_arrow_table() if sql.strip() else pa.table({})
+        return con.sql(sql).to_arrow_table() if sql.strip() else pa.table({})
     finally:
         con.close()
 
