@@ -29,12 +29,13 @@ from warehouse.store import Warehouse
 
 
 def _best(fn, repeats=3):
-    times = []
+    """Fastest of `repeats` runs and that run's output."""
+    runs = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
+        runs.append((time.perf_counter() - t0, out))
+    return min(runs, key=lambda r: r[0])
 
 
 def _ingest_one(source, root: Path, options=IngestOptions()) -> dict[str, float]:

@@ -142,3 +142,29 @@ def test_rerun_does_nothing_and_a_changed_source_replaces_its_take(ingested, tmp
     assert _scalar(wh, "SELECT count(*) FROM takes") == 4
     from pipeline.textgrid import read_textgrid, word_intervals
     assert new_words == len(word_intervals(read_textgrid(src / "2" / "2_scott_0_9_9.TextGrid"))[2])
+
+
+def test_real_beat_audio_and_textgrids_with_the_beat_layout_bvh(shared_dir, tmp_path, prefect_harness):
+    beat = shared_dir / "fixtures" / "beat"
+    src = tmp_path / "src" / "2"
+    src.mkdir(parents=True)
+    bvh = beat / "synthetic" / "beat_skeleton_spk2_synthetic_120fps.bvh"
+    for take, wav in (("2_scott_0_2_2", beat / "2_scott_0_2_2.wav"), ("2_scott_0_1_1", beat / "2_scott_0_1_1.wav"),
+                      ("2_scott_0_3_3", beat / "diffsheg_24bit" / "2_scott_0_3_3.wav")):
+        (src / f"{take}.bvh").symlink_to(bvh)
+        (src / f"{take}.wav").symlink_to(wav)
+        (src / f"{take}.TextGrid").symlink_to(beat / f"{take}.TextGrid")
+    summary = run_ingest(tmp_path / "src", tmp_path / "wh", workers=2, quiet=True)
+    assert summary.count("ok") == 3, summary.line
+    wh = Warehouse(tmp_path / "wh")
+    rows = {r["take_id"]: r for r in query(wh, "SELECT * FROM takes JOIN audio USING (take_id)").to_pylist()}
+    assert rows["2_scott_0_2_2"]["source_subtype"] == "PCM_16" and rows["2_scott_0_2_2"]["n_samples"] == 992000
+    assert rows["2_scott_0_1_1"]["source_subtype"] == "FLOAT" and rows["2_scott_0_1_1"]["n_samples"] == 1025558
+    assert rows["2_scott_0_3_3"]["source_subtype"] == "PCM_24" and rows["2_scott_0_3_3"]["n_samples"] == 1088000
+    for r in rows.values():  # 2 s of synthetic motion against a minute of real speech
+        assert (r["source_frames"], r["n_frames"], r["audio_mismatch"]) == (240, 120, True)
+    words = {r["take_id"]: r["n"] for r in query(wh, "SELECT take_id, count(*) AS n FROM words GROUP BY 1").to_pylist()}
+    assert words == {"2_scott_0_1_1": 220 - 21, "2_scott_0_2_2": 223 - 22, "2_scott_0_3_3": 213 - 26}
+    stages = {(r["take_id"], r["stage"]) for r in
+              query(wh, "SELECT take_id, stage FROM ingest_errors WHERE severity = 'warning'").to_pylist()}
+    assert ("2_scott_0_2_2", "audio") in stages and ("2_scott_0_2_2", "textgrid") in stages

@@ -1,0 +1,80 @@
+"""The gesturedb command line: help texts, sql output and clear errors."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from gesturedb.cli import build_parser, main
+from pipeline.demo_corpus import DemoTake, write_demo_corpus
+
+
+def test_every_subcommand_explains_itself():
+    parser = build_parser()
+    text = parser.format_help()
+    for cmd in ("ingest", "demo", "sql", "schedule"):
+        assert cmd in text
+    sub = {a.dest: a for a in parser._actions}["command"].choices
+    assert "--split-rule" in sub["ingest"].format_help() and "qpgesture" in sub["ingest"].format_help()
+    assert "--rotation-convention" in sub["ingest"].format_help()
+    assert "--cron" in sub["schedule"].format_help() and "prefect server start" in sub["schedule"].format_help()
+
+
+def test_console_script_runs():
+    exe = shutil.which("gesturedb") or [sys.executable, "-m", "gesturedb.cli"]
+    cmd = [exe, "--help"] if isinstance(exe, str) else [*exe, "--help"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "gesturedb" in out.stdout
+
+
+@pytest.fixture(scope="module")
+def small_warehouse(tmp_path_factory, prefect_harness):
+    root = tmp_path_factory.mktemp("cli")
+    write_demo_corpus(root / "src", (DemoTake("2_scott_0_1_1", 2, 4.0, 1), DemoTake("10_kieks_0_9_9", 10, 4.0, 2)))
+    assert main(["ingest", str(root / "src"), "--warehouse", str(root / "wh"), "--quiet", "--speakers", "10"]) == 0
+    return root
+
+
+def test_ingest_speakers_filter_and_sql_formats(small_warehouse, capsys):
+    wh = str(small_warehouse / "wh")
+    capsys.readouterr()
+    assert main(["sql", "--warehouse", wh, "--format", "json", "SELECT take_id, fps FROM takes"]) == 0
+    assert json.loads(capsys.readouterr().out) == [{"take_id": "10_kieks_0_9_9", "fps": 60}]
+    assert main(["sql", "--warehouse", wh, "--format", "csv", "SELECT split, takes FROM split_minutes"]) == 0
+    assert capsys.readouterr().out.splitlines() == ['"split","takes"', '"train",1']
+    assert main(["sql", "--warehouse", wh, "SELECT speaker_id, speaker_name FROM takes"]) == 0
+    assert "kieks" in capsys.readouterr().out
+
+
+def test_sql_errors_are_one_clear_line(small_warehouse, tmp_path, capsys):
+    assert main(["sql", "--warehouse", str(small_warehouse / "wh"), "SELECT * FROM no_such_table"]) == 2
+    assert "no_such_table" in capsys.readouterr().err
+    assert main(["sql", "--warehouse", str(tmp_path / "empty"), "SELECT 1"]) == 2
+    assert "gesturedb ingest" in capsys.readouterr().err
+    # the catalog is opened read-only: the user's SQL cannot change it
+    assert main(["sql", "--warehouse", str(small_warehouse / "wh"), "DROP VIEW takes"]) == 2
+
+
+def test_ingest_of_a_missing_folder_says_so(tmp_path, capsys, prefect_harness):
+    assert main(["ingest", str(tmp_path / "nope"), "--warehouse", str(tmp_path / "wh")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_bad_speaker_list_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        main(["ingest", "x", "--warehouse", "y", "--speakers", "two"])
+    assert "--speakers" in capsys.readouterr().err
+
+
+def test_schedule_builds_a_cron_deployment_of_ingest():
+    from flows.schedule import ingest_deployment
+
+    dep = ingest_deployment("/data/beat", "/wh", "*/30 * * * *", speakers=[2, 10], split_rule="qpgesture")
+    assert dep.name == "ingest-data-beat"
+    assert [s.schedule.cron for s in dep.schedules] == ["*/30 * * * *"]
+    assert dep.parameters == {"source": "/data/beat", "warehouse": "/wh", "speakers": [2, 10],
+                              "split_rule": "qpgesture"}
+    assert dep.flow_name == "ingest"
