@@ -1,17 +1,27 @@
-"""`gesturedb demo`: write the built-in BEAT-format demo corpus and ingest it end to end."""
+"""`gesturedb demo`: write the built-in BEAT-format demo corpus, ingest it, train the small encoders, encode."""
 from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from flows.ingest import IngestSummary, run_ingest
 from pipeline.demo_corpus import write_demo_corpus
 
 
-def run_demo(warehouse: str | Path, corpus: str | Path | None = None, workers: int = 0,
-             quiet: bool = False) -> IngestSummary:
-    """Generate the demo corpus (default `<warehouse>/demo_corpus`) and ingest it into the warehouse."""
+@dataclass
+class DemoResult:
+    """What the demo made."""
+
+    ingest: IngestSummary
+    encoders: dict[str, str]
+    encode: object | None
+
+
+def run_demo(warehouse: str | Path, corpus: str | Path | None = None, workers: int = 0, quiet: bool = False,
+             train: bool = True, steps: int | None = None) -> DemoResult:
+    """Generate the demo corpus (default `<warehouse>/demo_corpus`), ingest it, train and encode."""
     warehouse = Path(warehouse)
     corpus = Path(corpus) if corpus else warehouse / "demo_corpus"
     t0 = time.perf_counter()
@@ -19,4 +29,12 @@ def run_demo(warehouse: str | Path, corpus: str | Path | None = None, workers: i
     if not quiet:
         print(f"demo: wrote {len(takes)} BEAT-format takes to {corpus} in {time.perf_counter() - t0:.1f} s",
               file=sys.stderr, flush=True)
-    return run_ingest(corpus, warehouse, workers=workers, quiet=quiet)
+    ingest = run_ingest(corpus, warehouse, workers=workers, quiet=quiet)
+    if not train:
+        return DemoResult(ingest, {}, None)
+    from flows.encode import run_encode
+    from flows.train import run_train
+
+    encoders = run_train(warehouse, profile="small", steps=steps, quiet=quiet)
+    encoded = run_encode(warehouse, workers=workers, quiet=quiet)
+    return DemoResult(ingest, encoders, encoded)

@@ -49,9 +49,63 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="generate the built-in demo corpus and ingest it",
                        description="Write a small BEAT-format corpus (speakers 2 and 10, about a minute per take, "
-                                   "motion that follows the audio) and ingest it end to end.")
+                                   "motion that follows the audio), ingest it, train the small encoder profiles "
+                                   "and encode every take.")
     _add_ingest_options(p)
     p.add_argument("--corpus", type=Path, help="where to write the corpus (default: WAREHOUSE/demo_corpus)")
+    p.add_argument("--ingest-only", action="store_true", help="stop after ingest (no encoder training)")
+
+    p = sub.add_parser("train", help="train (or register) the encoders on the warehouse",
+                       description="Train the gesture VQ-VAE and the DeepPhase PAE on a split's poses, fit the MFCC "
+                                   "audio units on its audio (or register an official vq-wav2vec checkpoint), and "
+                                   "register the sentence-embedding text encoder. Each gets an `encoders` row "
+                                   "(encoder_id = content hash) and a checkpoint under WAREHOUSE/models/.")
+    p.add_argument("--warehouse", required=True, type=Path, help="warehouse folder")
+    p.add_argument("--kind", action="append", choices=["gesture", "phase", "audio", "text"],
+                   help="encoder to train; repeat for several (default: all four)")
+    p.add_argument("--profile", choices=["small", "paper"], default="small",
+                   help="small: CPU-sized models for the demo and tests (default); paper: QPGesture's sizes")
+    p.add_argument("--split", default="train", help="split to train on (default: train)")
+    p.add_argument("--speakers", type=_speakers, help="only these speaker ids")
+    p.add_argument("--steps", type=int, help="override the profile's training steps")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--vqwav2vec", type=Path, help="official vq-wav2vec.pt / vq-wav2vec_kmeans.pt to use for audio "
+                                                  "units instead of fitting MFCC units")
+    p.add_argument("--trust-checkpoint", action="store_true",
+                   help="allow unpickling the vq-wav2vec checkpoint (it can run code: only for files you trust)")
+    p.add_argument("--quiet", action="store_true", help="print only errors")
+
+    p = sub.add_parser("encode", help="encode every take with the newest encoders (incremental)",
+                       description="Write gesture_codes, phase, audio_units and text_context for every committed take "
+                                   "that lacks rows from the chosen encoder (newest of each kind unless --encoder).")
+    p.add_argument("--warehouse", required=True, type=Path, help="warehouse folder")
+    p.add_argument("--kind", action="append", choices=["gesture", "phase", "audio", "text"],
+                   help="which encoders to run; repeat for several (default: all four)")
+    p.add_argument("--encoder", action="append", help="use this encoder_id for its kind (repeatable)")
+    p.add_argument("--speakers", type=_speakers, help="only these speaker ids")
+    p.add_argument("--workers", type=int, default=0, help="takes encoded at once (default: CPU count)")
+    p.add_argument("--quiet", action="store_true", help="print only errors")
+
+    p = sub.add_parser("stats", help="code statistics: histograms, usage, mean pose of a code",
+                       description="`stats codes --speaker 2 --top 15` prints a speaker's most frequent gesture codes "
+                                   "(--plot draws the bar chart); `stats code 34 --plot pose.png` draws the mean pose "
+                                   "of one code as a 3D stick figure; `stats usage` prints codebook usage, perplexity "
+                                   "and dead codes per encoder.")
+    stats = p.add_subparsers(dest="stats_command", required=True, metavar="WHAT")
+    q = stats.add_parser("codes", help="a speaker's most frequent codes")
+    q.add_argument("--warehouse", required=True, type=Path)
+    q.add_argument("--speaker", type=int, required=True)
+    q.add_argument("--top", type=int, default=15)
+    q.add_argument("--encoder", help="gesture encoder_id (default: newest)")
+    q.add_argument("--plot", type=Path, help="write the bar chart to this PNG")
+    q = stats.add_parser("code", help="the mean pose of one code")
+    q.add_argument("code", type=int)
+    q.add_argument("--warehouse", required=True, type=Path)
+    q.add_argument("--speaker", type=int, help="skeleton to draw on (default: the speaker using the code most)")
+    q.add_argument("--encoder", help="gesture encoder_id (default: newest)")
+    q.add_argument("--plot", type=Path, help="write the 3D stick figure to this PNG")
+    q = stats.add_parser("usage", help="codebook and audio-unit usage per encoder")
+    q.add_argument("--warehouse", required=True, type=Path)
 
     p = sub.add_parser("sql", help="run SQL against the warehouse catalog",
                        description="Run one SQL statement on WAREHOUSE/catalog.duckdb (read-only). Views: takes, "
@@ -110,14 +164,41 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "demo":
             from flows.demo import run_demo
 
-            summary = run_demo(args.warehouse, args.corpus, workers=args.workers, quiet=args.quiet)
+            result = run_demo(args.warehouse, args.corpus, workers=args.workers, quiet=args.quiet,
+                              train=not args.ingest_only)
             if not args.quiet:
                 from warehouse.catalog import query
                 from warehouse.store import Warehouse
 
-                _print_result(query(Warehouse(args.warehouse), "SELECT * FROM split_minutes"), "table", 40)
-                print(f'next: gesturedb sql --warehouse {args.warehouse} "SELECT * FROM takes"')
+                wh = Warehouse(args.warehouse)
+                _print_result(query(wh, "SELECT * FROM split_minutes"), "table", 40)
+                if result.encoders:
+                    print("encoders:", ", ".join(f"{k} {v}" for k, v in result.encoders.items()))
+                    _print_result(query(wh, "SELECT * FROM codebook_usage"), "table", 10)
+                    print(f"next: gesturedb stats codes --warehouse {args.warehouse} --speaker 2 --top 15")
+                print(f'      gesturedb sql --warehouse {args.warehouse} "SELECT * FROM takes"')
+            failed = result.ingest.count("failed") + (result.encode.count("failed") if result.encode else 0)
+            return 1 if failed else 0
+        if args.command == "train":
+            from flows.train import run_train
+
+            ids = run_train(args.warehouse, kinds=args.kind, profile=args.profile, split=args.split,
+                            speakers=args.speakers, steps=args.steps, seed=args.seed,
+                            vqwav2vec=str(args.vqwav2vec) if args.vqwav2vec else None,
+                            trust_checkpoint=args.trust_checkpoint, quiet=args.quiet)
+            for kind, encoder_id in ids.items():
+                print(f"{kind}\t{encoder_id}")
+            return 0
+        if args.command == "encode":
+            from flows.encode import run_encode
+
+            summary = run_encode(args.warehouse, workers=args.workers, kinds=args.kind, encoder_ids=args.encoder,
+                                 speakers=args.speakers, quiet=args.quiet)
             return 1 if summary.count("failed") else 0
+        if args.command == "stats":
+            from gesturedb.stats import run_stats
+
+            return run_stats(args, _print_result)
         if args.command == "sql":
             from warehouse.catalog import query
             from warehouse.store import Warehouse

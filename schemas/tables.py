@@ -16,8 +16,14 @@ class TableSpec:
     version: int
     doc: str
     columns: tuple[tuple[str, pa.DataType, str], ...]  # (name, type, doc); the partition column excluded
-    partition: str = "speaker_id"  # hive key, from the folder name, never inside the files
-    per_take: bool = True          # rows belong to one take commit and are replaced with it
+    partition: str | None = "speaker_id"  # hive key, from the folder name, never inside the files
+    # take: rows of one take commit, replaced with it; derived: rows an encoder made from one take commit;
+    # global: rows that belong to no take commit (skeletons, errors, encoders).
+    layout: str = "take"
+
+    @property
+    def per_take(self) -> bool:
+        return self.layout == "take"
 
     @property
     def schema(self) -> pa.Schema:
@@ -84,7 +90,7 @@ SKELETONS = TableSpec("skeletons", 1, "Full BVH hierarchies, one row per joint, 
     ("reference_values", pa.list_(pa.float32()), "this joint's channel values in the reference frame"),
     ("frame_time", pa.float64(), "source frame time"),
     ("source_take_id", pa.string(), "take whose data made the reference frame (per-channel median)"),
-), per_take=False)
+), layout="global")
 
 POSES = TableSpec("poses", 1, "Upper-body rotation matrices at 60 fps, one row per frame.", (
     ("take_id", pa.string(), "take"),
@@ -139,10 +145,77 @@ INGEST_ERRORS = TableSpec("ingest_errors", 1, "Every take that failed or warned,
     ("attempt_commit_id", pa.string(), "commit id the attempt would have had; unchanged failures are not retried"),
     ("pipeline_version", pa.string(), "pipeline version"),
     ("at", _ts, "when"),
-), per_take=False)
+), layout="global")
+
+ENCODERS = TableSpec("encoders", 1, "Every trained or loaded encoder; derived rows carry its encoder_id.", (
+    ("encoder_id", pa.string(), "content hash of kind, config and weights (prefixed by kind)"),
+    ("kind", pa.string(), "gesture_vqvae, phase_pae, audio_units_mfcc, audio_units_vqwav2vec, text_minilm"),
+    ("profile", pa.string(), "small, paper or loaded"),
+    ("config_json", pa.string(), "the encoder's full configuration"),
+    ("n_codes", pa.int32(), "codebook size (units per group for audio), null when not a quantiser"),
+    ("model_id", pa.string(), "external model name for loaded models (text, vq-wav2vec)"),
+    ("weights_sha256", pa.string(), "sha256 of the loaded weights file, for loaded models"),
+    ("train_fingerprint", pa.string(), "hash of the (take_id, commit_id) pairs, split and speakers trained on"),
+    ("train_speakers", pa.list_(pa.int32()), "speakers trained on"),
+    ("train_split", pa.string(), "split trained on"),
+    ("train_takes", pa.int32(), "takes trained on"),
+    ("train_frames", pa.int64(), "frames (or audio samples) trained on"),
+    ("metrics_json", pa.string(), "training metrics (final losses, usage, timing)"),
+    ("checkpoint", pa.string(), "checkpoint path, relative to the warehouse (absolute for user files)"),
+    ("pipeline_version", pa.string(), "pipeline version"),
+    ("created_at", _ts, "when it was trained or registered"),
+), partition=None, layout="global")
+
+GESTURE_CODES = TableSpec("gesture_codes", 1, "One VQ-VAE code per 8 frames of 60 fps motion.", (
+    ("take_id", pa.string(), "take"),
+    ("code_index", pa.int32(), "unit index j; covers frames 8j .. 8j+7"),
+    ("start_frame", pa.int32(), "8 * code_index"),
+    ("code", pa.int16(), "codebook index"),
+    ("encoder_id", pa.string(), "gesture VQ-VAE"),
+    ("take_commit_id", pa.string(), "takes.commit_id of the poses encoded"),
+), layout="derived")
+
+CODE_SIGNATURES = TableSpec("code_signatures", 1, "Per code: mean decoded pose of 30 copies; pose distance = L2.", (
+    ("encoder_id", pa.string(), "gesture VQ-VAE"),
+    ("code", pa.int16(), "codebook index"),
+    ("signature", pa.list_(pa.float32(), ROTMAT_DIM), "de-normalised 135-d rotation-matrix features"),
+), partition=None, layout="global")
+
+PHASE = TableSpec("phase", 1, "DeepPhase periodic parameters per 60 fps frame, 8 channels.", (
+    ("take_id", pa.string(), "take"),
+    ("frame", pa.int32(), "frame index at 60 fps"),
+    ("phase", pa.list_(pa.float32(), 8), "phase in cycles"),
+    ("frequency", pa.list_(pa.float32(), 8), "Hz"),
+    ("amplitude", pa.list_(pa.float32(), 8), "amplitude"),
+    ("offset", pa.list_(pa.float32(), 8), "offset"),
+    ("encoder_id", pa.string(), "phase PAE"),
+    ("take_commit_id", pa.string(), "takes.commit_id of the poses encoded"),
+), layout="derived")
+
+AUDIO_UNITS = TableSpec("audio_units", 1, "Two quantised audio units per 10 ms step, on 4 s windows (398 steps).", (
+    ("take_id", pa.string(), "take"),
+    ("window", pa.int32(), "4 s window index (64,000 samples, last one zero-padded)"),
+    ("step", pa.int16(), "step within the window, 0 .. 397"),
+    ("g0", pa.int16(), "group 0 unit, 0 .. 319"),
+    ("g1", pa.int16(), "group 1 unit, 0 .. 319"),
+    ("encoder_id", pa.string(), "audio unit encoder"),
+    ("take_commit_id", pa.string(), "takes.commit_id of the audio encoded"),
+), layout="derived")
+
+TEXT_CONTEXT = TableSpec("text_context", 1, "Per gesture unit: the words of units j-3 .. j+3 and their embedding.", (
+    ("take_id", pa.string(), "take"),
+    ("code_index", pa.int32(), "unit index j"),
+    ("text", pa.string(), "words whose midpoint falls in units j-3 .. j+3, space-joined"),
+    ("embedding", pa.list_(pa.float32(), 384), "sentence embedding"),
+    ("encoder_id", pa.string(), "text encoder"),
+    ("take_commit_id", pa.string(), "takes.commit_id of the words encoded"),
+), layout="derived")
+
+DERIVED_TABLES = ("gesture_codes", "phase", "audio_units", "text_context")
 
 TABLES: dict[str, TableSpec] = {t.name: t for t in
-                                (TAKES, SPLITS, SKELETONS, POSES, AUDIO, WORDS, ANNOTATIONS, INGEST_ERRORS)}
+                                (TAKES, SPLITS, SKELETONS, POSES, AUDIO, WORDS, ANNOTATIONS, INGEST_ERRORS,
+                                 ENCODERS, GESTURE_CODES, CODE_SIGNATURES, PHASE, AUDIO_UNITS, TEXT_CONTEXT)}
 
 
 def table_spec(name: str) -> TableSpec:

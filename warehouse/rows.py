@@ -100,6 +100,62 @@ def skeleton_table(skeleton: Skeleton, source_take_id: str) -> pa.Table:
         "frame_time": _repeat(skeleton.frame_time, j), "source_take_id": _repeat(source_take_id, j)})
 
 
+def table_from_rows(name: str, rows: list[dict]) -> pa.Table:
+    """A table from row dicts keyed by its column names."""
+    return _table(name, {n: [r[n] for r in rows] for n in table_spec(name).column_names})
+
+
 def error_table(rows: list[dict]) -> pa.Table:
     """ingest_errors rows from dicts with the table's column names."""
-    return _table("ingest_errors", {n: [r[n] for r in rows] for n in table_spec("ingest_errors").column_names})
+    return table_from_rows("ingest_errors", rows)
+
+
+def _fixed(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
+    flat = pa.array(np.ascontiguousarray(values, np.float32).ravel(), pa.float32())
+    return pa.FixedSizeListArray.from_arrays(flat, width)
+
+
+def gesture_code_table(take_id: str, codes: np.ndarray, encoder_id: str, take_commit_id: str) -> pa.Table:
+    """gesture_codes rows: one per code, code j starting at frame 8j."""
+    n = len(codes)
+    index = np.arange(n, dtype=np.int32)
+    return _table("gesture_codes", {"take_id": _repeat(take_id, n), "code_index": index,
+                                    "start_frame": index * 8, "code": np.asarray(codes, np.int16),
+                                    "encoder_id": _repeat(encoder_id, n), "take_commit_id": _repeat(take_commit_id, n)})
+
+
+def code_signature_table(encoder_id: str, signatures: np.ndarray) -> pa.Table:
+    """code_signatures rows: one per code of a VQ-VAE."""
+    n = signatures.shape[0]
+    return _table("code_signatures", {"encoder_id": _repeat(encoder_id, n), "code": np.arange(n, dtype=np.int16),
+                                      "signature": _fixed(signatures, ROTMAT_DIM)})
+
+
+def phase_table(take_id: str, phase, frequency, amplitude, offset, encoder_id: str, take_commit_id: str) -> pa.Table:
+    """phase rows: one per 60 fps frame, 8 channels in each list."""
+    n = phase.shape[0]
+    return _table("phase", {"take_id": _repeat(take_id, n), "frame": np.arange(n, dtype=np.int32),
+                            "phase": _fixed(phase, 8), "frequency": _fixed(frequency, 8),
+                            "amplitude": _fixed(amplitude, 8), "offset": _fixed(offset, 8),
+                            "encoder_id": _repeat(encoder_id, n), "take_commit_id": _repeat(take_commit_id, n)})
+
+
+def audio_unit_table(take_id: str, units: np.ndarray, encoder_id: str, take_commit_id: str) -> pa.Table:
+    """audio_units rows from a (windows, steps, 2) array."""
+    w, s, _ = units.shape
+    n = w * s
+    return _table("audio_units", {"take_id": _repeat(take_id, n),
+                                  "window": np.repeat(np.arange(w, dtype=np.int32), s),
+                                  "step": np.tile(np.arange(s, dtype=np.int16), w),
+                                  "g0": units[:, :, 0].ravel().astype(np.int16),
+                                  "g1": units[:, :, 1].ravel().astype(np.int16),
+                                  "encoder_id": _repeat(encoder_id, n), "take_commit_id": _repeat(take_commit_id, n)})
+
+
+def text_context_table(take_id: str, texts: list[str], embeddings: np.ndarray, encoder_id: str,
+                       take_commit_id: str) -> pa.Table:
+    """text_context rows: one per gesture unit."""
+    n = len(texts)
+    return _table("text_context", {"take_id": _repeat(take_id, n), "code_index": np.arange(n, dtype=np.int32),
+                                   "text": texts, "embedding": _fixed(embeddings, embeddings.shape[1] if n else 384),
+                                   "encoder_id": _repeat(encoder_id, n), "take_commit_id": _repeat(take_commit_id, n)})

@@ -13,6 +13,7 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from schemas import TABLES, table_spec
+from schemas.tables import DERIVED_TABLES
 
 PER_TAKE_TABLES = tuple(n for n, t in TABLES.items() if t.per_take and n != "takes")
 
@@ -40,9 +41,16 @@ class Warehouse:
         """Folder holding a table's partitions."""
         return self.root / table_spec(table).name
 
-    def partition_dir(self, table: str, speaker_id: int) -> Path:
-        """Folder of one speaker's files of a table."""
+    def partition_dir(self, table: str, speaker_id: int | None = None) -> Path:
+        """Folder of one speaker's files of a table (the table folder for unpartitioned tables)."""
+        if table_spec(table).partition is None:
+            return self.table_dir(table)
         return self.table_dir(table) / f"speaker_id={int(speaker_id)}"
+
+    def files(self, table: str) -> list[Path]:
+        """Every Parquet file of a table."""
+        pattern = "*.parquet" if table_spec(table).partition is None else "speaker_id=*/*.parquet"
+        return sorted(self.table_dir(table).glob(pattern))
 
     @contextmanager
     def write_lock(self, wait: bool = False) -> Iterator[None]:
@@ -77,9 +85,7 @@ class Warehouse:
         if "takes" not in tables:
             raise ValueError("a take commit needs its takes row")
         for name, table in tables.items():
-            spec = table_spec(name)
-            if table.schema.remove_metadata() != spec.schema.remove_metadata():
-                raise ValueError(f"table {name}: schema does not match schemas/{name} v{spec.version}")
+            self._check_schema(name, table)
         for name in PER_TAKE_TABLES:
             if name in tables:
                 self._write_atomic(tables[name], self.partition_dir(name, speaker_id) /
@@ -106,6 +112,37 @@ class Warehouse:
         name = f"{take_id}.{uuid.uuid4().hex[:12]}.parquet"
         self._write_atomic(table, self.partition_dir("ingest_errors", speaker_id) / name)
 
+    def derived_path(self, table: str, speaker_id: int, take_id: str, encoder_id: str, take_commit_id: str) -> Path:
+        """File of the rows an encoder made from one take commit."""
+        return self.partition_dir(table, speaker_id) / f"{take_id}.{encoder_id}.{take_commit_id}.parquet"
+
+    def write_derived(self, table: str, speaker_id: int, take_id: str, encoder_id: str, take_commit_id: str,
+                      rows: pa.Table) -> None:
+        """Store an encoder's rows for one take, replacing its rows of earlier commits of that take."""
+        if table_spec(table).layout != "derived":
+            raise ValueError(f"{table} is not a derived table")
+        self._check_schema(table, rows)
+        dest = self.derived_path(table, speaker_id, take_id, encoder_id, take_commit_id)
+        self._write_atomic(rows, dest)
+        for old in dest.parent.glob(f"{take_id}.{encoder_id}.*.parquet"):
+            if old != dest:
+                old.unlink(missing_ok=True)
+
+    def write_global(self, table: str, name: str, rows: pa.Table, speaker_id: int | None = None) -> Path:
+        """Store rows of a table that belongs to no take commit under a file name of the caller's."""
+        if table_spec(table).layout != "global":
+            raise ValueError(f"{table} is not a global table")
+        self._check_schema(table, rows)
+        dest = self.partition_dir(table, speaker_id) / f"{name}.parquet"
+        self._write_atomic(rows, dest)
+        return dest
+
+    def _check_schema(self, name: str, table: pa.Table) -> None:
+        spec = table_spec(name)
+        if table.schema.remove_metadata() != spec.schema.remove_metadata():
+            raise ValueError(f"table {name}: schema does not match schemas/{name} v{spec.version}:\n"
+                             f"{table.schema.remove_metadata()}\nexpected\n{spec.schema.remove_metadata()}")
+
     def vacuum(self) -> int:
         """Delete files of superseded or unfinished commits and temp files left by a crash; returns count."""
         current = self.committed_commits()
@@ -116,22 +153,31 @@ class Warehouse:
                 if len(parts) == 3 and current.get(parts[0]) != parts[1]:
                     path.unlink(missing_ok=True)
                     removed += 1
-        for tmp in self.root.glob("*/speaker_id=*/.*.tmp"):
+        for name in DERIVED_TABLES:
+            for path in self.table_dir(name).glob("speaker_id=*/*.parquet"):
+                parts = path.name.split(".")
+                if len(parts) == 4 and current.get(parts[0]) != parts[2]:
+                    path.unlink(missing_ok=True)
+                    removed += 1
+        for tmp in [*self.root.glob("*/speaker_id=*/.*.tmp"), *self.root.glob("*/.*.tmp")]:
             tmp.unlink(missing_ok=True)
             removed += 1
         return removed
 
     # --- reads ------------------------------------------------------------------------------------------
     def read(self, table: str, columns: list[str] | None = None) -> pa.Table:
-        """All files of a table with speaker_id from the partition folders (no commit filtering)."""
+        """All files of a table, with speaker_id from the partition folders (no commit filtering)."""
         spec = table_spec(table)
-        files = sorted(self.table_dir(table).glob("speaker_id=*/*.parquet"))
-        part = pa.schema([pa.field("speaker_id", pa.int32())])
-        schema = spec.schema.append(pa.field("speaker_id", pa.int32()))
+        files = self.files(table)
+        schema = spec.schema
+        partitioning = None
+        if spec.partition is not None:
+            schema = schema.append(pa.field(spec.partition, pa.int32()))
+            partitioning = ds.partitioning(pa.schema([pa.field(spec.partition, pa.int32())]), flavor="hive")
         if not files:
-            return schema.empty_table() if columns is None else schema.empty_table().select(columns)
-        dataset = ds.dataset([str(f) for f in files], schema=schema, format="parquet",
-                             partitioning=ds.partitioning(part, flavor="hive"),
+            empty = schema.empty_table()
+            return empty if columns is None else empty.select(columns)
+        dataset = ds.dataset([str(f) for f in files], schema=schema, format="parquet", partitioning=partitioning,
                              partition_base_dir=str(self.table_dir(table)))
         return dataset.to_table(columns=columns)
 

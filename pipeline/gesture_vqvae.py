@@ -1,0 +1,545 @@
+"""Gesture VQ-VAE (QPGesture / Bailando): 8-frame gesture units of 135-d rotation-matrix frames as codes.
+
+Pure stage: arrays in, arrays out. To persist a model, save `state_for_checkpoint(trained)` with
+torch.save and restore it with `trained_from_checkpoint(torch.load(path, weights_only=True))`.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+FEATURE_DIM = 135
+FRAMES_PER_CODE = 8  # three stride-2 stages
+DILATIONS = (1, 3, 9)
+SIGNATURE_REPEATS = 30
+# Context kept on each side of an encoding chunk. The encoder sees 201 frames either side of a code
+# (stage 1: 2+52, stage 2: +6+104, stage 3: +12+208+16, halved), so 256 makes chunked codes equal
+# to whole-take codes.
+_HALO = 256
+_LOSS_KEYS = ("loss", "recon", "commit", "vel", "acc", "perplexity", "restarts")
+
+logger = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------- configuration
+
+@dataclass(frozen=True)
+class VQVAEConfig:
+    """Architecture, codebook and training hyper-parameters; defaults are the paper's."""
+
+    n_codes: int = 512
+    code_dim: int = 512
+    width: int = 512
+    window: int = 240  # frames per training window (a multiple of 8)
+    stride: int = 32  # frames between consecutive training windows
+    lr: float = 3e-5
+    betas: tuple[float, float] = (0.5, 0.999)
+    batch_size: int = 256
+    steps: int = 100_000
+    commit_weight: float = 0.02
+    vel_weight: float = 1.0
+    acc_weight: float = 1.0
+    decay: float = 0.99  # EMA decay of the codebook statistics
+    dead_threshold: float = 1.0  # EMA usage (assignments per batch) below which a code is restarted
+    laplace_eps: float = 1e-5
+    std_floor: float = 0.01
+    feature_dim: int = FEATURE_DIM
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        # from_dict hands lists over; keep the frozen value hashable and plain
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        for name in ("n_codes", "code_dim", "width", "window", "stride", "batch_size", "feature_dim"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.window % FRAMES_PER_CODE:
+            raise ValueError(f"window must be a multiple of {FRAMES_PER_CODE}, got {self.window}")
+        if self.steps < 0:
+            raise ValueError(f"steps must be >= 0, got {self.steps}")
+        if not 0.0 < self.decay < 1.0:
+            raise ValueError(f"decay must lie in (0, 1), got {self.decay}")
+        if len(self.betas) != 2:
+            raise ValueError(f"betas must hold two values, got {self.betas}")
+
+    @classmethod
+    def paper(cls) -> VQVAEConfig:
+        """QPGesture/Bailando: 512 codes x 512 dims, width 512, 240-frame windows at stride 32, Adam 3e-5."""
+        return cls(n_codes=512, code_dim=512, width=512, window=240, stride=32, lr=3e-5,
+                   betas=(0.5, 0.999), batch_size=256, steps=100_000)
+
+    @classmethod
+    def small(cls) -> VQVAEConfig:
+        """CPU profile: trains to usable reconstruction on ~30k frames in about a minute on 2 cores."""
+        return cls(n_codes=256, code_dim=64, width=64, window=64, stride=16, lr=1e-3,
+                   betas=(0.9, 0.999), batch_size=32, steps=1000)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-type dict (lists for tuples), safe for torch.load(weights_only=True) and JSON."""
+        d = asdict(self)
+        d["betas"] = list(self.betas)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> VQVAEConfig:
+        """Inverse of to_dict; unknown keys are an error, missing ones take their defaults."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown VQVAEConfig keys: {sorted(unknown)}")
+        return cls(**d)
+
+
+# ---------------------------------------------------------------- data
+
+def _check_takes(takes: list[np.ndarray], feature_dim: int = FEATURE_DIM) -> list[np.ndarray]:
+    out = []
+    for i, t in enumerate(takes):
+        a = np.asarray(t, dtype=np.float32)
+        if a.ndim != 2 or a.shape[1] != feature_dim:
+            raise ValueError(f"take {i} must have shape (F, {feature_dim}), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"take {i} holds non-finite values")
+        out.append(a)
+    return out
+
+
+def fit_normalizer(takes: list[np.ndarray], std_floor: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Per-feature mean and std over all frames of `takes`, std clipped below at `std_floor` (float32)."""
+    takes = _check_takes(takes, np.asarray(takes[0]).shape[-1] if len(takes) else FEATURE_DIM)
+    n = sum(len(t) for t in takes)
+    if n == 0:
+        raise ValueError("fit_normalizer needs at least one frame")
+    # two passes in float64: a single sum of squares loses precision on hours of near-constant features
+    mean = sum(t.sum(0, dtype=np.float64) for t in takes) / n
+    var = sum(np.square(t - mean).sum(0) for t in takes) / n
+    std = np.maximum(np.sqrt(var), std_floor)
+    return mean.astype(np.float32), std.astype(np.float32)
+
+
+def _window_starts(lengths: np.ndarray, window: int, stride: int) -> np.ndarray:
+    """Start frame, in the concatenation of all takes, of every window that fits inside one take."""
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    per_take = [off + np.arange(0, n - window + 1, stride) for off, n in zip(offsets, lengths) if n >= window]
+    return np.concatenate(per_take) if per_take else np.zeros(0, dtype=np.int64)
+
+
+def window_batches(takes: list[np.ndarray], window: int, stride: int) -> np.ndarray:
+    """(N, window, D) float32: every window at `stride` of every take; shorter takes are skipped.
+
+    Windows start at 0, stride, 2*stride, ... and end inside the take, so a take's last
+    (F - window) mod stride frames fall in no window.
+    """
+    if window < 1 or stride < 1:
+        raise ValueError(f"window and stride must be positive, got {window}, {stride}")
+    takes = _check_takes(takes, np.asarray(takes[0]).shape[-1] if len(takes) else FEATURE_DIM)
+    dim = takes[0].shape[1] if takes else FEATURE_DIM
+    starts = _window_starts(np.array([len(t) for t in takes], dtype=np.int64), window, stride)
+    if len(starts) == 0:
+        return np.zeros((0, window, dim), dtype=np.float32)
+    frames = np.concatenate(takes)
+    return frames[starts[:, None] + np.arange(window)]
+
+
+# ---------------------------------------------------------------- model
+
+class _ResBlock(nn.Module):
+    """ReLU, dilated Conv1d k=3, ReLU, Conv1d k=1, added to the input (length-preserving)."""
+
+    def __init__(self, width: int, dilation: int) -> None:
+        super().__init__()
+        self.dilated = nn.Conv1d(width, width, 3, padding=dilation, dilation=dilation)
+        self.mix = nn.Conv1d(width, width, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x (B, C, T) -> (B, C, T)."""
+        return x + self.mix(F.relu(self.dilated(F.relu(x))))
+
+
+def _res_stack(width: int, dilations: tuple[int, ...]) -> nn.Sequential:
+    return nn.Sequential(*(_ResBlock(width, d) for d in dilations))
+
+
+def _encoder(feature_dim: int, width: int, code_dim: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for stage in range(3):
+        layers += [nn.Conv1d(feature_dim if stage == 0 else width, width, 4, stride=2, padding=1),
+                   _res_stack(width, DILATIONS)]
+    layers.append(nn.Conv1d(width, code_dim, 3, padding=1))
+    return nn.Sequential(*layers)
+
+
+def _decoder(code_dim: int, width: int, feature_dim: int) -> nn.Sequential:
+    # mirror of the encoder: widest dilation first, so the stack undoes the encoder's last one first
+    layers: list[nn.Module] = [nn.Conv1d(code_dim, width, 3, padding=1)]
+    for _ in range(3):
+        layers += [_res_stack(width, DILATIONS[::-1]),
+                   nn.ConvTranspose1d(width, width, 4, stride=2, padding=1)]
+    layers.append(nn.Conv1d(width, feature_dim, 3, padding=1))
+    return nn.Sequential(*layers)
+
+
+class EMACodebook(nn.Module):
+    """Vector quantiser whose codebook follows EMA cluster means, with restart of dead codes.
+
+    All state lives in buffers, so state_dict carries it. Updates happen only in training mode.
+    """
+
+    def __init__(self, n_codes: int, code_dim: int, decay: float = 0.99, dead_threshold: float = 1.0,
+                 laplace_eps: float = 1e-5) -> None:
+        super().__init__()
+        self.n_codes, self.code_dim = n_codes, code_dim
+        self.decay, self.dead_threshold, self.laplace_eps = decay, dead_threshold, laplace_eps
+        # random until the first training batch replaces it, so an untrained model still encodes
+        self.register_buffer("embedding", torch.randn(n_codes, code_dim))
+        self.register_buffer("ema_count", torch.zeros(n_codes))
+        self.register_buffer("ema_sum", torch.zeros(n_codes, code_dim))
+        self.register_buffer("initialised", torch.tensor(False))
+        self.last_restarts = 0
+
+    def nearest(self, z: torch.Tensor) -> torch.Tensor:
+        """z (M, D) -> (M,) long: index of the closest code in squared Euclidean distance."""
+        e = self.embedding
+        # ||z||^2 is constant per row, so it cannot change the argmin
+        dist = (e * e).sum(1) - 2.0 * (z @ e.t())
+        return dist.argmin(1)
+
+    @torch.no_grad()
+    def init_from(self, z: torch.Tensor) -> None:
+        """Set the codebook to random rows of z (without replacement when z has enough rows)."""
+        m = z.shape[0]
+        pick = (torch.randperm(m, device=z.device)[: self.n_codes] if m >= self.n_codes
+                else torch.randint(m, (self.n_codes,), device=z.device))
+        self.embedding.copy_(z[pick])
+        # every code starts with its fair share of a batch, so none counts as dead before it had a chance
+        self.ema_count.fill_(m / self.n_codes)
+        self.ema_sum.copy_(self.embedding * self.ema_count[:, None])
+        self.initialised.fill_(True)
+
+    @torch.no_grad()
+    def update(self, z: torch.Tensor, idx: torch.Tensor) -> int:
+        """EMA step toward the batch's cluster means, then restart dead codes; returns how many restarted."""
+        counts = torch.bincount(idx, minlength=self.n_codes).to(z.dtype)
+        sums = torch.zeros_like(self.ema_sum).index_add_(0, idx, z)
+        self.ema_count.mul_(self.decay).add_(counts, alpha=1.0 - self.decay)
+        self.ema_sum.mul_(self.decay).add_(sums, alpha=1.0 - self.decay)
+        # Laplace smoothing keeps rarely used codes from dividing by ~0
+        total = self.ema_count.sum()
+        smoothed = (self.ema_count + self.laplace_eps) / (total + self.n_codes * self.laplace_eps) * total
+        self.embedding.copy_(self.ema_sum / smoothed[:, None])
+
+        dead = self.ema_count < self.dead_threshold
+        # one draw for every code keeps the RNG stream independent of how many died
+        fresh = z[torch.randint(z.shape[0], (self.n_codes,), device=z.device)]
+        self.embedding.copy_(torch.where(dead[:, None], fresh, self.embedding))
+        self.ema_count.copy_(torch.where(dead, torch.full_like(self.ema_count, self.dead_threshold),
+                                         self.ema_count))
+        self.ema_sum.copy_(torch.where(dead[:, None], fresh * self.dead_threshold, self.ema_sum))
+        return int(dead.sum())
+
+    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """z (M, D) -> (straight-through quantised (M, D), codes (M,), commitment MSE)."""
+        zd = z.detach()
+        init_batch = self.training and not bool(self.initialised)
+        if init_batch:
+            self.init_from(zd)
+        idx = self.nearest(zd)
+        q = self.embedding[idx]
+        commit = F.mse_loss(z, q)
+        # the batch that initialised the codebook is not averaged into it a second time
+        self.last_restarts = self.update(zd, idx) if self.training and not init_batch else 0
+        return z + (q - z).detach(), idx, commit
+
+
+class GestureVQVAE(nn.Module):
+    """Conv1d encoder (8 frames per code), EMA codebook and mirrored decoder on normalised frames."""
+
+    def __init__(self, config: VQVAEConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.encoder = _encoder(config.feature_dim, config.width, config.code_dim)
+        self.quantizer = EMACodebook(config.n_codes, config.code_dim, config.decay,
+                                     config.dead_threshold, config.laplace_eps)
+        self.decoder = _decoder(config.code_dim, config.width, config.feature_dim)
+
+    @property
+    def codebook(self) -> torch.Tensor:
+        """(n_codes, code_dim) current code vectors (a buffer; do not edit in place)."""
+        return self.quantizer.embedding
+
+    def encode_latents(self, x: torch.Tensor) -> torch.Tensor:
+        """x (B, T, D) normalised -> encoder outputs (B, T // 8, code_dim) before quantisation."""
+        return self.encoder(x.transpose(1, 2)).transpose(1, 2)
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """x (B, T, D) normalised -> codes (B, T // 8) long."""
+        z = self.encode_latents(x)
+        b, n, d = z.shape
+        return self.quantizer.nearest(z.reshape(b * n, d)).reshape(b, n)
+
+    def decode(self, codes: torch.Tensor) -> torch.Tensor:
+        """codes (B, N) long -> normalised frames (B, 8N, D)."""
+        return self.decode_latents(self.codebook[codes])
+
+    def decode_latents(self, q: torch.Tensor) -> torch.Tensor:
+        """q (B, N, code_dim) -> normalised frames (B, 8N, D)."""
+        return self.decoder(q.transpose(1, 2)).transpose(1, 2)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """x (B, T, D) normalised -> (reconstruction (B, 8*(T//8), D), losses and batch statistics)."""
+        z = self.encode_latents(x)
+        b, n, d = z.shape
+        q, idx, commit = self.quantizer(z.reshape(b * n, d))
+        recon = self.decode_latents(q.reshape(b, n, d))
+        target = x[:, : recon.shape[1]]
+        rec = F.l1_loss(recon, target)
+        vel = F.l1_loss(recon.diff(dim=1), target.diff(dim=1))
+        acc = F.l1_loss(recon.diff(n=2, dim=1), target.diff(n=2, dim=1))
+        c = self.config
+        loss = rec + c.commit_weight * commit + c.vel_weight * vel + c.acc_weight * acc
+        with torch.no_grad():
+            p = torch.bincount(idx, minlength=c.n_codes).float() / idx.numel()
+            perplexity = torch.exp(-(p * torch.log(p.clamp_min(1e-12))).sum())
+        return recon, {"loss": loss, "recon": rec, "commit": commit, "vel": vel, "acc": acc,
+                       "perplexity": perplexity,
+                       "restarts": torch.tensor(float(self.quantizer.last_restarts))}
+
+
+# ---------------------------------------------------------------- training
+
+@dataclass
+class TrainedVQVAE:
+    """A trained model with its normaliser, config, per-step loss history and final metrics."""
+
+    model: GestureVQVAE
+    mean: np.ndarray  # (D,) float32
+    std: np.ndarray  # (D,) float32
+    config: VQVAEConfig
+    history: dict[str, list[float]] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    def normalise(self, x: np.ndarray) -> np.ndarray:
+        """Raw features -> model units (float32)."""
+        return ((np.asarray(x, dtype=np.float32) - self.mean) / self.std).astype(np.float32)
+
+    def denormalise(self, x: np.ndarray) -> np.ndarray:
+        """Model units -> raw features (float32)."""
+        return (np.asarray(x, dtype=np.float32) * self.std + self.mean).astype(np.float32)
+
+
+def _device_of(model: nn.Module) -> torch.device:
+    return next(model.parameters()).device
+
+
+def _fork_devices(device: torch.device) -> list[int]:
+    return [device.index or 0] if device.type == "cuda" else []
+
+
+def train_vqvae(
+    takes: list[np.ndarray],
+    config: VQVAEConfig | None = None,
+    log_every: int = 100,
+    callback: Callable[[int, dict[str, float]], None] | None = None,
+    device: str | torch.device = "cpu",
+    max_eval_windows: int | None = None,
+) -> TrainedVQVAE:
+    """Train a gesture VQ-VAE on (F, D) takes; deterministic given config.seed.
+
+    Every step samples `batch_size` distinct windows (with replacement only when there are
+    fewer windows than that). Every `log_every` steps and at the end, `callback(step, means)`
+    gets the mean of each loss component since the last call. The torch RNG is forked, so the
+    caller's global RNG state is left as it was; the thread count is the caller's to set.
+    `max_eval_windows` caps (evenly spaced) the windows the final recon metric runs on.
+    """
+    config = config or VQVAEConfig.small()
+    takes = _check_takes(takes, config.feature_dim)
+    lengths = np.array([len(t) for t in takes], dtype=np.int64)
+    starts = _window_starts(lengths, config.window, config.stride)
+    if len(starts) == 0:
+        raise ValueError(f"no take holds a full window of {config.window} frames")
+    mean, std = fit_normalizer(takes, config.std_floor)
+    device = torch.device(device)
+    frames = torch.from_numpy((np.concatenate(takes) - mean) / std).to(device)
+    offsets = torch.arange(config.window, device=device)
+    rng = np.random.default_rng(config.seed)
+    history: dict[str, list[float]] = {k: [] for k in _LOSS_KEYS}
+    t0 = time.perf_counter()
+
+    with torch.random.fork_rng(devices=_fork_devices(device)):
+        torch.manual_seed(config.seed)
+        model = GestureVQVAE(config).to(device)
+        opt = torch.optim.Adam(model.parameters(), lr=config.lr, betas=config.betas)
+        model.train()
+        last_logged = 0
+        for step in range(1, config.steps + 1):
+            pick = rng.choice(len(starts), size=config.batch_size, replace=len(starts) < config.batch_size)
+            batch = frames[torch.from_numpy(starts[pick]).to(device)[:, None] + offsets]
+            _, losses = model(batch)
+            opt.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            opt.step()
+            # one host transfer per step rather than one per component
+            values = torch.stack([losses[k].detach().float() for k in _LOSS_KEYS]).tolist()
+            for k, v in zip(_LOSS_KEYS, values):
+                history[k].append(v)
+            if step % max(log_every, 1) == 0 or step == config.steps:
+                means = {k: float(np.mean(history[k][last_logged:])) for k in _LOSS_KEYS}
+                last_logged = step
+                logger.info("vqvae step %d/%d: %s", step, config.steps,
+                            " ".join(f"{k}={v:.4g}" for k, v in means.items()))
+                if callback is not None:
+                    callback(step, means)
+        model.eval()
+
+    trained = TrainedVQVAE(model, mean, std, config, history)
+    trained.metrics = _final_metrics(trained, frames, starts, takes, max_eval_windows)
+    trained.metrics["train_seconds"] = time.perf_counter() - t0
+    return trained
+
+
+@torch.inference_mode()
+def _final_metrics(trained: TrainedVQVAE, frames: torch.Tensor, starts: np.ndarray,
+                   takes: list[np.ndarray], max_eval_windows: int | None) -> dict[str, float]:
+    model, cfg = trained.model, trained.config
+    if max_eval_windows is not None and len(starts) > max_eval_windows:
+        starts = starts[np.linspace(0, len(starts) - 1, max_eval_windows).round().astype(np.int64)]
+    offsets = torch.arange(cfg.window, device=frames.device)
+    std = torch.from_numpy(trained.std).to(frames.device)
+    per_batch = max(1, 65536 // cfg.window)
+    abs_sum = torch.zeros((), dtype=torch.float64)
+    abs_sum_raw = torch.zeros((), dtype=torch.float64)
+    for i in range(0, len(starts), per_batch):  # loop over batches of windows, bounded memory
+        x = frames[torch.from_numpy(starts[i : i + per_batch]).to(frames.device)[:, None] + offsets]
+        err = (model(x)[0] - x).abs()
+        abs_sum += err.sum().double().cpu()
+        abs_sum_raw += (err * std).sum().double().cpu()
+    n = len(starts) * cfg.window * cfg.feature_dim
+    codes = np.concatenate(encode_takes(trained, takes))
+    counts = np.bincount(codes, minlength=cfg.n_codes)
+    p = counts / max(counts.sum(), 1)
+    nz = p[p > 0]
+    return {
+        "recon_l1": float(abs_sum / n),  # normalised units, as the training loss
+        "recon_l1_features": float(abs_sum_raw / n),  # rotation-matrix units
+        "codes_used": int((counts > 0).sum()),
+        "codebook_usage": float((counts > 0).mean()),
+        "perplexity": float(np.exp(-(nz * np.log(nz)).sum())),
+        "n_windows": int(len(starts)),
+        "n_codes_encoded": int(len(codes)),
+    }
+
+
+# ---------------------------------------------------------------- inference
+
+def _chunk_plan(n_frames: int, core: int, halo: int) -> tuple[np.ndarray, np.ndarray]:
+    """Starts of equal chunks of core + 2*halo frames inside the take, and where each core begins in its chunk."""
+    k = np.arange(math.ceil(n_frames / core), dtype=np.int64)
+    starts = np.clip(k * core - halo, 0, n_frames - (core + 2 * halo))
+    return starts, k * core - starts
+
+
+@torch.inference_mode()
+def encode_takes(trained: TrainedVQVAE, takes: list[np.ndarray], chunk_frames: int = 2048,
+                 batch_frames: int = 32768) -> list[np.ndarray]:
+    """Codes (floor(F/8),) int64 per take; the trailing F mod 8 frames of a take are dropped.
+
+    A take up to chunk_frames + 512 frames is encoded whole. A longer one is cut into chunks of
+    `chunk_frames` with 256 frames of context either side (beyond the encoder's reach, so the codes
+    equal whole-take encoding); all chunks of all takes go through the encoder together, at most
+    `batch_frames` frames per pass.
+    """
+    model, cfg = trained.model, trained.config
+    device = _device_of(model)
+    takes = _check_takes(takes, cfg.feature_dim)
+    core = max(FRAMES_PER_CODE, chunk_frames // FRAMES_PER_CODE * FRAMES_PER_CODE)
+    width = core + 2 * _HALO
+    out: list[np.ndarray | None] = [None] * len(takes)
+    chunks, plans = [], []
+    for i, take in enumerate(takes):  # per take, vectorised over its frames
+        n = len(take) // FRAMES_PER_CODE * FRAMES_PER_CODE
+        x = torch.from_numpy(trained.normalise(take[:n])).to(device)
+        if n <= width:
+            out[i] = model.encode(x[None])[0].cpu().numpy() if n else np.zeros(0, dtype=np.int64)
+            continue
+        starts, cores = _chunk_plan(n, core, _HALO)
+        chunks.append(x[torch.from_numpy(starts).to(device)[:, None] + torch.arange(width, device=device)])
+        plans.append((i, n, cores))
+    if chunks:
+        all_chunks = torch.cat(chunks)
+        per_pass = max(1, batch_frames // width)
+        codes = torch.cat([model.encode(all_chunks[j : j + per_pass])
+                           for j in range(0, len(all_chunks), per_pass)]).cpu().numpy()
+        first = 0
+        core_c, width_c = core // FRAMES_PER_CODE, width // FRAMES_PER_CODE
+        for i, n, cores in plans:
+            k = len(cores)
+            # past a take's end the index is clipped, and those codes are cut off by the final slice
+            pos = np.minimum(cores[:, None] // FRAMES_PER_CODE + np.arange(core_c), width_c - 1)
+            out[i] = codes[first : first + k][np.arange(k)[:, None], pos].reshape(-1)[: n // FRAMES_PER_CODE]
+            first += k
+    return [o.astype(np.int64) for o in out]
+
+
+def _check_codes(codes: np.ndarray, n_codes: int) -> np.ndarray:
+    c = np.asarray(codes)
+    if not np.issubdtype(c.dtype, np.integer):
+        raise ValueError(f"codes must be integers, got {c.dtype}")
+    if c.size and (c.min() < 0 or c.max() >= n_codes):
+        raise ValueError(f"codes must lie in [0, {n_codes}), got [{c.min()}, {c.max()}]")
+    return c.astype(np.int64)
+
+
+@torch.inference_mode()
+def decode_codes(trained: TrainedVQVAE, codes: np.ndarray) -> np.ndarray:
+    """codes (N,) -> (8N, D) float32 de-normalised rotation-matrix features (not orthonormalised)."""
+    cfg = trained.config
+    c = _check_codes(codes, cfg.n_codes).reshape(-1)
+    if c.size == 0:
+        return np.zeros((0, cfg.feature_dim), dtype=np.float32)
+    x = trained.model.decode(torch.from_numpy(c).to(_device_of(trained.model))[None])[0]
+    return trained.denormalise(x.cpu().numpy())
+
+
+@torch.inference_mode()
+def code_signatures(trained: TrainedVQVAE) -> np.ndarray:
+    """(n_codes, D) float32: each code decoded as 30 repeats of itself, averaged over time, de-normalised."""
+    n = trained.config.n_codes
+    device = _device_of(trained.model)
+    codes = torch.arange(n, device=device)[:, None].expand(n, SIGNATURE_REPEATS)
+    # de-normalising is affine, so it commutes with the time average
+    return trained.denormalise(trained.model.decode(codes).mean(1).cpu().numpy())
+
+
+# ---------------------------------------------------------------- checkpoints
+
+def state_for_checkpoint(trained: TrainedVQVAE) -> dict[str, Any]:
+    """Plain dict of config, state_dict, mean/std tensors, history and metrics (torch.save-able)."""
+    return {
+        "format": "gesturedb.gesture_vqvae/1",
+        "config": trained.config.to_dict(),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in trained.model.state_dict().items()},
+        "mean": torch.from_numpy(np.asarray(trained.mean, dtype=np.float32).copy()),
+        "std": torch.from_numpy(np.asarray(trained.std, dtype=np.float32).copy()),
+        "history": {k: [float(v) for v in vs] for k, vs in trained.history.items()},
+        "metrics": {k: (int(v) if isinstance(v, (int, np.integer)) else float(v))
+                    for k, v in trained.metrics.items()},
+    }
+
+
+def trained_from_checkpoint(d: dict[str, Any], device: str | torch.device = "cpu") -> TrainedVQVAE:
+    """Rebuild a TrainedVQVAE (model in eval mode) from state_for_checkpoint's dict."""
+    config = VQVAEConfig.from_dict(dict(d["config"]))
+    model = GestureVQVAE(config)
+    model.load_state_dict(d["state_dict"])
+    model.to(device).eval()
+    return TrainedVQVAE(model, d["mean"].cpu().numpy().astype(np.float32),
+                        d["std"].cpu().numpy().astype(np.float32), config,
+                        {k: list(v) for k, v in d.get("history", {}).items()},
+                        dict(d.get("metrics", {})))

@@ -1,0 +1,393 @@
+"""DeepPhase periodic autoencoder (PAE): per-frame phase features of 135-d rotation-matrix motion.
+
+Input to the network is the frame-to-frame velocity of the normalised features over a window of
+`window` frames (240 = 4 s at 60 fps). The encoder is two Conv1d layers whose kernel spans the
+whole window; an FFT layer turns each of the `n_channels` latent curves into frequency, amplitude
+and offset, a per-channel Linear(T -> 2) gives the phase, and the decoder reconstructs the
+velocity from the parametric sinusoids a * sin(2 pi (f t + p)) + b.
+
+Choices the brief left open:
+- "same" padding with an even kernel: PyTorch's rule, i.e. (K - 1) // 2 zeros on the left and the
+  rest on the right (119 / 120 for K = 240), so every conv keeps the time length.
+- The convolutions are computed either directly (F.conv1d, "direct") or through zero-padded FFTs
+  ("fft"). Both compute the same linear map from the same Conv1d weights; the FFT route costs
+  O(T log T) instead of O(T K) per channel pair, which is where most of the batched speed-up
+  comes from. Training and encode_phase use "fft"; encode_phase_naive uses "direct" and so
+  doubles as a check of the FFT route.
+- Velocity: v[t] = x[t] - x[t-1] for t >= 1, and v[0] = v[1] (0 for a one-frame take), so the
+  first frame does not get a spurious zero-velocity sample.
+- encode_phase pads the velocity sequence (the model's input) by edge replication: T // 2 frames
+  before and T - 1 - T // 2 after, so the window of frame c covers frames c - T//2 .. c + T-1-T//2
+  and frame c sits at window index T // 2. The time axis t is centred on the window, so for even
+  T frame c is at t = +0.5 / fps: the reported phase is that of the window centre.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+# Clip for per-feature std so constant rotation entries are not blown up by normalisation.
+STD_FLOOR = 0.01
+# Keeps the power-weighted mean frequency and sqrt finite (and differentiable) for a flat latent.
+_POWER_EPS = 1e-12
+CONV_METHODS = ("fft", "direct")
+
+
+@dataclass(frozen=True)
+class PAEConfig:
+    """Architecture and optimisation settings of the periodic autoencoder."""
+
+    window: int = 240
+    n_channels: int = 8
+    hidden: int = 15
+    fps: int = 60
+    n_features: int = 135
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    batch_size: int = 32
+    steps: int = 150_000
+    restart_period: int = 10_000
+    restart_mult: int = 2
+    seed: int = 0
+
+    @classmethod
+    def paper(cls) -> PAEConfig:
+        """DeepPhase's optimiser settings: AdamW 1e-4 / 1e-4, batch 32, warm restarts 10 -> 20 -> 40 -> ...
+
+        DeepPhase counts restarts in epochs (10, doubling); here they are in steps, with 10k steps
+        a rough epoch-scale stand-in for a BEAT-sized training set.
+        """
+        return cls()
+
+    @classmethod
+    def small(cls) -> PAEConfig:
+        """Same architecture, larger lr and a few hundred steps: CPU tests and the demo (<= 60 s on 2 cores)."""
+        return cls(lr=1e-3, batch_size=32, steps=400, restart_period=400, restart_mult=1)
+
+    def to_dict(self) -> dict:
+        """Plain dict of the fields (JSON- and weights_only-safe)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PAEConfig:
+        """Inverse of to_dict; unknown keys raise ValueError."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown PAEConfig keys: {sorted(unknown)}")
+        return cls(**d)
+
+
+@dataclass
+class PhaseFeatures:
+    """Per-frame PAE parameters, each (F, n_channels) float32; phase in cycles, in (-0.5, 0.5]."""
+
+    phase: np.ndarray
+    frequency: np.ndarray
+    amplitude: np.ndarray
+    offset: np.ndarray
+
+
+@dataclass
+class TrainedPAE:
+    """A trained model (eval mode) with the normaliser it was trained with."""
+
+    model: PeriodicAutoencoder
+    mean: np.ndarray
+    std: np.ndarray
+    config: PAEConfig
+    history: list[float] = field(default_factory=list)
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+# Building blocks
+
+
+def _fast_fft_size(n: int) -> int:
+    """Smallest 2^a 3^b 5^c >= n: t + k - 1 = 479 is prime, and prime-length FFTs are slow."""
+    m = n
+    while True:
+        r = m
+        for p in (2, 3, 5):
+            while r % p == 0:
+                r //= p
+        if r == 1:
+            return m
+        m += 1
+
+
+def same_conv1d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, method: str = "fft") -> torch.Tensor:
+    """Conv1d (cross-correlation) with PyTorch's 'same' padding, computed directly or via FFT."""
+    if method == "direct":
+        return F.conv1d(x, weight, bias, padding="same")
+    if method != "fft":
+        raise ValueError(f"unknown conv method {method!r}; expected one of {CONV_METHODS}")
+    t, k = x.shape[-1], weight.shape[-1]
+    left = (k - 1) // 2
+    n = _fast_fft_size(t + k - 1)  # >= t + k - 1, so the circular product is the linear convolution
+    # Cross-correlation = convolution with the flipped kernel.
+    xf = torch.fft.rfft(x, n=n)  # (B, I, N')
+    wf = torch.fft.rfft(weight.flip(-1), n=n)  # (O, I, N')
+    # Per frequency bin a (B, I) @ (I, O) matmul; bmm over bins beats a complex einsum here.
+    yf = torch.bmm(xf.permute(2, 0, 1), wf.permute(2, 1, 0)).permute(1, 2, 0)
+    y = torch.fft.irfft(yf, n=n)[..., k - 1 - left : k - 1 - left + t]
+    return y if bias is None else y + bias[:, None]
+
+
+def fft_parameters(latent: torch.Tensor, fps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(frequency Hz, amplitude, offset), each (B, C), of latent curves (B, C, T) from their rfft."""
+    t = latent.shape[-1]
+    spec = torch.fft.rfft(latent, dim=-1)
+    power = spec[..., 1:].abs().square()  # DC excluded: it is the offset, not a frequency
+    freqs = torch.fft.rfftfreq(t, d=1.0 / fps, dtype=latent.dtype, device=latent.device)[1:]
+    total = power.sum(-1)
+    frequency = (power * freqs).sum(-1) / (total + _POWER_EPS)
+    amplitude = 2.0 * torch.sqrt(total + _POWER_EPS) / t
+    offset = spec[..., 0].real / t
+    return frequency, amplitude, offset
+
+
+def window_times(window: int, fps: float) -> torch.Tensor:
+    """Sample times (s) of a window, centred on its middle: linspace(-(T-1)/2, (T-1)/2, T) / fps."""
+    half = (window - 1) / 2.0
+    return torch.linspace(-half, half, window, dtype=torch.float32) / fps
+
+
+class PeriodicAutoencoder(nn.Module):
+    """DeepPhase PAE: conv encoder -> FFT + phase layer -> parametric sinusoids -> conv decoder."""
+
+    def __init__(self, config: PAEConfig, conv_method: str = "fft") -> None:
+        super().__init__()
+        if conv_method not in CONV_METHODS:
+            raise ValueError(f"unknown conv method {conv_method!r}; expected one of {CONV_METHODS}")
+        c, h, k, d = config.n_channels, config.hidden, config.window, config.n_features
+        self.config = config
+        self.conv_method = conv_method
+        self.enc1 = nn.Conv1d(d, h, k)
+        self.enc_norm = nn.BatchNorm1d(h)
+        self.enc2 = nn.Conv1d(h, c, k)
+        # One Linear(T -> 2) per channel, stored stacked so all channels run in one einsum.
+        bound = 1.0 / math.sqrt(k)
+        self.phase_weight = nn.Parameter(torch.empty(c, 2, k).uniform_(-bound, bound))
+        self.phase_bias = nn.Parameter(torch.empty(c, 2).uniform_(-bound, bound))
+        self.dec1 = nn.Conv1d(c, h, k)
+        self.dec_norm = nn.BatchNorm1d(h)
+        self.dec2 = nn.Conv1d(h, d, k)
+        self.register_buffer("t", window_times(k, config.fps), persistent=False)
+
+    def _conv(self, layer: nn.Conv1d, x: torch.Tensor, method: str | None) -> torch.Tensor:
+        return same_conv1d(x, layer.weight, layer.bias, method or self.conv_method)
+
+    def encode(self, v: torch.Tensor, method: str | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Latent curves (B, C, T) and params phase/frequency/amplitude/offset (B, C) of velocity windows."""
+        self._check_input(v)
+        y = torch.tanh(self.enc_norm(self._conv(self.enc1, v, method)))
+        latent = self._conv(self.enc2, y, method)
+        frequency, amplitude, offset = fft_parameters(latent, self.config.fps)
+        xy = torch.einsum("bct,cjt->bcj", latent, self.phase_weight) + self.phase_bias
+        phase = torch.atan2(xy[..., 1], xy[..., 0]) / (2.0 * math.pi)
+        return latent, {"phase": phase, "frequency": frequency, "amplitude": amplitude, "offset": offset}
+
+    def decode(self, params: dict[str, torch.Tensor], method: str | None = None) -> torch.Tensor:
+        """Velocity windows (B, D, T) from the parametric latent a sin(2 pi (f t + p)) + b."""
+        p, f, a, b = (params[key][..., None] for key in ("phase", "frequency", "amplitude", "offset"))
+        curves = a * torch.sin(2.0 * math.pi * (f * self.t + p)) + b
+        y = torch.tanh(self.dec_norm(self._conv(self.dec1, curves, method)))
+        return self._conv(self.dec2, y, method)
+
+    def forward(self, v: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """(reconstruction (B, D, T), params dict of (B, C) tensors) for velocity windows v (B, D, T)."""
+        _, params = self.encode(v)
+        return self.decode(params), params
+
+    def _check_input(self, v: torch.Tensor) -> None:
+        cfg = self.config
+        if v.ndim != 3 or v.shape[1] != cfg.n_features or v.shape[2] != cfg.window:
+            raise ValueError(f"expected velocity windows (B, {cfg.n_features}, {cfg.window}), got {tuple(v.shape)}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Data preparation
+
+
+def _check_take(take: np.ndarray, n_features: int) -> np.ndarray:
+    take = np.asarray(take)
+    if take.ndim != 2 or take.shape[1] != n_features or take.shape[0] == 0:
+        raise ValueError(f"take must be (frames >= 1, {n_features}), got shape {take.shape}")
+    return take
+
+
+def fit_normalizer(takes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per-feature (mean, std) float32 over all frames of the takes, std clipped below at 0.01."""
+    if not takes:
+        raise ValueError("fit_normalizer needs at least one take")
+    n_features = np.asarray(takes[0]).shape[-1]
+    x = np.concatenate([_check_take(t, n_features) for t in takes]).astype(np.float64)
+    return x.mean(0).astype(np.float32), np.maximum(x.std(0), STD_FLOOR).astype(np.float32)
+
+
+def velocity(x: torch.Tensor) -> torch.Tensor:
+    """Frame-to-frame difference along dim 0 of (F, D); v[0] = v[1], or zeros for a single frame."""
+    if x.shape[0] < 2:
+        return torch.zeros_like(x)
+    v = x[1:] - x[:-1]
+    return torch.cat([v[:1], v], dim=0)
+
+
+def take_velocity(take: np.ndarray, mean: np.ndarray, std: np.ndarray) -> torch.Tensor:
+    """(D, F) float32 velocity of the normalised take, channels first as Conv1d wants."""
+    x = (torch.as_tensor(np.asarray(take, dtype=np.float32)) - torch.as_tensor(mean)) / torch.as_tensor(std)
+    return velocity(x).T.contiguous()
+
+
+def _padded_velocity(trained: TrainedPAE, take: np.ndarray) -> torch.Tensor:
+    """(D, F + T - 1): velocity edge-padded so frame c's window is columns c .. c + T - 1."""
+    cfg = trained.config
+    v = take_velocity(_check_take(take, cfg.n_features), trained.mean, trained.std)
+    left = cfg.window // 2
+    right = cfg.window - 1 - left
+    return F.pad(v[None], (left, right), mode="replicate")[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+
+
+def _training_windows(takes: list[np.ndarray], mean: np.ndarray, std: np.ndarray, window: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """All takes' velocities side by side (D, N) and the start columns of every in-take window."""
+    vels = [take_velocity(t, mean, std) for t in takes if t.shape[0] >= window]
+    if not vels:
+        raise ValueError(f"no take has at least window={window} frames")
+    lengths = torch.tensor([v.shape[1] for v in vels])
+    offsets = torch.cumsum(lengths, 0) - lengths
+    # Starts that keep the window inside one take, built per take (a loop over takes, not frames).
+    starts = torch.cat([o + torch.arange(n - window + 1) for o, n in zip(offsets.tolist(), lengths.tolist())])
+    return torch.cat(vels, dim=1), starts
+
+
+def _gather(big: torch.Tensor, starts: torch.Tensor, window: int) -> torch.Tensor:
+    """(B, D, T) windows of big (D, N) starting at the given columns, via an unfold view."""
+    return big.unfold(1, window, 1)[:, starts].permute(1, 0, 2).contiguous()
+
+
+def train_pae(takes: list[np.ndarray], config: PAEConfig | None = None) -> TrainedPAE:
+    """Train a PAE on raw (F, D) rotation-matrix takes; deterministic for a given config.seed."""
+    config = config or PAEConfig.small()
+    takes = [_check_take(t, config.n_features) for t in takes]
+    mean, std = fit_normalizer(takes)
+    big, starts = _training_windows(takes, mean, std, config.window)
+    gen = torch.Generator().manual_seed(config.seed)
+    # Seed the init locally so training does not disturb (or depend on) the caller's global RNG.
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
+        model = PeriodicAutoencoder(config)
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(opt, T_0=config.restart_period, T_mult=config.restart_mult)
+    model.train()
+    history: list[float] = []
+    for _ in range(config.steps):
+        idx = torch.randint(len(starts), (config.batch_size,), generator=gen)
+        batch = _gather(big, starts[idx], config.window)
+        recon, _ = model(batch)
+        loss = F.mse_loss(recon, batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        history.append(float(loss.detach()))
+    model.eval()
+    metrics = {"final_mse": _eval_mse(model, big, starts, config.window)}
+    if history:
+        metrics["final_train_loss"] = float(np.mean(history[-10:]))
+    return TrainedPAE(model=model, mean=mean, std=std, config=config, history=history, metrics=metrics)
+
+
+# Windows used for the final-MSE metric: evenly spaced over the training set so it is deterministic.
+_EVAL_WINDOWS = 256
+
+
+@torch.no_grad()
+def _eval_mse(model: PeriodicAutoencoder, big: torch.Tensor, starts: torch.Tensor, window: int) -> float:
+    pick = torch.linspace(0, len(starts) - 1, min(_EVAL_WINDOWS, len(starts))).round().long()
+    batch = _gather(big, starts[pick], window)
+    recon, _ = model(batch)
+    return float(F.mse_loss(recon, batch))
+
+
+# ---------------------------------------------------------------------------------------------
+# Inference
+
+
+def _to_features(parts: list[dict[str, torch.Tensor]]) -> PhaseFeatures:
+    cat = {k: torch.cat([p[k] for p in parts]).numpy().astype(np.float32) for k in parts[0]}
+    return PhaseFeatures(phase=cat["phase"], frequency=cat["frequency"], amplitude=cat["amplitude"], offset=cat["offset"])
+
+
+@torch.no_grad()
+def encode_phase(trained: TrainedPAE, take: np.ndarray, batch_windows: int = 256, method: str = "fft") -> PhaseFeatures:
+    """Phase features (F, C) of every frame from its centred window, in batches of batch_windows windows."""
+    if batch_windows < 1:
+        raise ValueError(f"batch_windows must be >= 1, got {batch_windows}")
+    model = trained.model.eval()
+    window = trained.config.window
+    windows = _padded_velocity(trained, take).unfold(1, window, 1)  # (D, F, T) view, no copy
+    parts = []
+    for s in range(0, windows.shape[1], batch_windows):
+        batch = windows[:, s : s + batch_windows].permute(1, 0, 2).contiguous()
+        parts.append(model.encode(batch, method)[1])
+    return _to_features(parts)
+
+
+@torch.no_grad()
+def encode_phase_naive(trained: TrainedPAE, take: np.ndarray, method: str = "direct") -> PhaseFeatures:
+    """Reference: one batch-size-1 forward per frame on a sliced window (direct conv by default)."""
+    model = trained.model.eval()
+    window = trained.config.window
+    padded = _padded_velocity(trained, take)
+    parts = [model.encode(padded[None, :, c : c + window], method)[1] for c in range(padded.shape[1] - window + 1)]
+    return _to_features(parts)
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def state_for_checkpoint(trained: TrainedPAE) -> dict:
+    """Plain dict (tensors, floats, str-keyed dicts) that torch.load(weights_only=True) can read back."""
+    return {
+        "config": trained.config.to_dict(),
+        "state_dict": {k: v.detach().clone() for k, v in trained.model.state_dict().items()},
+        "mean": torch.from_numpy(np.asarray(trained.mean, dtype=np.float32).copy()),
+        "std": torch.from_numpy(np.asarray(trained.std, dtype=np.float32).copy()),
+        "history": [float(x) for x in trained.history],
+        "metrics": {k: float(v) for k, v in trained.metrics.items()},
+    }
+
+
+def trained_from_checkpoint(d: dict) -> TrainedPAE:
+    """Rebuild a TrainedPAE (eval mode) from state_for_checkpoint's dict."""
+    config = PAEConfig.from_dict(d["config"])
+    model = PeriodicAutoencoder(config)
+    model.load_state_dict(d["state_dict"])
+    model.eval()
+    return TrainedPAE(
+        model=model,
+        mean=d["mean"].numpy().astype(np.float32),
+        std=d["std"].numpy().astype(np.float32),
+        config=config,
+        history=list(d.get("history", [])),
+        metrics=dict(d.get("metrics", {})),
+    )
+
+
+__all__ = [
+    "PAEConfig", "PhaseFeatures", "TrainedPAE", "PeriodicAutoencoder", "fit_normalizer", "velocity",
+    "take_velocity", "same_conv1d", "fft_parameters", "window_times", "train_pae", "encode_phase",
+    "encode_phase_naive", "state_for_checkpoint", "trained_from_checkpoint",
+]

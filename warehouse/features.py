@@ -1,0 +1,198 @@
+"""Read what encoders and the search need from the warehouse as arrays, through the DuckDB catalog."""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.audio import load_audio
+from warehouse.catalog import connect
+from warehouse.store import Warehouse
+
+
+@dataclass(frozen=True)
+class TakeInfo:
+    """A committed take, as encoders see it."""
+
+    take_id: str
+    speaker_id: int
+    commit_id: str
+    n_frames: int
+    duration_s: float
+
+
+def list_takes(wh: Warehouse, speakers: list[int] | None = None, take_ids: list[str] | None = None) -> list[TakeInfo]:
+    """Committed takes, optionally of some speakers or ids, sorted by take id."""
+    sql = "SELECT take_id, speaker_id, commit_id, n_frames, duration_s FROM takes WHERE true"
+    params: list = []
+    if speakers:
+        sql += " AND list_contains(?, speaker_id)"
+        params.append([int(s) for s in speakers])
+    if take_ids is not None:
+        sql += " AND list_contains(?, take_id)"
+        params.append(list(take_ids))
+    with _con(wh) as con:
+        rows = con.execute(sql + " ORDER BY take_id", params).fetchall()
+    return [TakeInfo(*r) for r in rows]
+
+
+class _con:
+    def __init__(self, wh: Warehouse):
+        self.wh = wh
+
+    def __enter__(self):
+        self.con = connect(self.wh)
+        return self.con
+
+    def __exit__(self, *exc):
+        self.con.close()
+
+
+def load_poses(wh: Warehouse, take_ids: list[str]) -> dict[str, np.ndarray]:
+    """Upper-body rotation-matrix frames (F, 135) float32 of each take."""
+    if not take_ids:
+        return {}
+    with _con(wh) as con:
+        t = con.execute("SELECT take_id, rotmat FROM poses WHERE list_contains(?, take_id) ORDER BY take_id, frame",
+                        [list(take_ids)]).to_arrow_table()
+    ids = t.column("take_id").to_numpy(zero_copy_only=False)
+    flat = t.column("rotmat").combine_chunks().flatten().to_numpy().astype(np.float32, copy=False)
+    frames = flat.reshape(len(ids), -1)
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]]) if len(ids) else np.array([], int)
+    bounds = np.r_[starts, len(ids)]
+    return {str(ids[a]): frames[a:b] for a, b in zip(bounds[:-1], bounds[1:])}
+
+
+def split_segments(wh: Warehouse, split: str, speakers: list[int] | None = None) -> list[tuple[TakeInfo, int, int]]:
+    """The frame ranges [f0, f1) at 60 fps of every take range assigned to a split."""
+    sql = ("SELECT t.take_id, s.start_s, s.end_s FROM splits s JOIN takes t USING (take_id) "
+           "WHERE s.split = ?")
+    params: list = [split]
+    if speakers:
+        sql += " AND list_contains(?, t.speaker_id)"
+        params.append([int(x) for x in speakers])
+    with _con(wh) as con:
+        ranges = con.execute(sql + " ORDER BY t.take_id, s.start_s", params).fetchall()
+    info = {t.take_id: t for t in list_takes(wh, speakers)}
+    out = []
+    for take_id, start_s, end_s in ranges:  # one row per split range, a handful per take
+        take = info[take_id]
+        f0, f1 = int(round(start_s * 60)), min(take.n_frames, int(round(end_s * 60)))
+        if f1 > f0:
+            out.append((take, f0, f1))
+    return out
+
+
+@dataclass
+class TrainingData:
+    """Motion segments of one split, and a fingerprint of exactly which take commits they came from."""
+
+    segments: list[np.ndarray]
+    takes: list[TakeInfo]
+    fingerprint: str
+    speakers: list[int]
+    split: str
+
+    @property
+    def n_frames(self) -> int:
+        return int(sum(len(s) for s in self.segments))
+
+
+def training_poses(wh: Warehouse, split: str = "train", speakers: list[int] | None = None) -> TrainingData:
+    """The pose segments of a split, for training motion encoders."""
+    segs = split_segments(wh, split, speakers)
+    if not segs:
+        raise ValueError(f"no takes in split {split!r}" + (f" for speakers {speakers}" if speakers else "")
+                         + f" in {wh.root}")
+    takes = sorted({t for t, _, _ in segs}, key=lambda t: t.take_id)
+    poses = load_poses(wh, [t.take_id for t in takes])
+    segments = [poses[t.take_id][f0:f1] for t, f0, f1 in segs]
+    return TrainingData(segments, takes, fingerprint(segs, split), sorted({t.speaker_id for t in takes}), split)
+
+
+def fingerprint(segments: list[tuple[TakeInfo, int, int]], split: str) -> str:
+    """Hash of the take commits and frame ranges a model was trained on."""
+    h = hashlib.sha256(split.encode())
+    for t, f0, f1 in segments:
+        h.update(f"{t.take_id}:{t.commit_id}:{f0}:{f1};".encode())
+    return h.hexdigest()[:16]
+
+
+def take_audio(wh: Warehouse, take_id: str) -> np.ndarray:
+    """A take's audio decoded to 16 kHz mono float32 from its source file (checked against its sha256)."""
+    from pipeline.sources import sha256_file
+
+    with _con(wh) as con:
+        rows = con.execute("SELECT source_path, sha256 FROM audio WHERE take_id = ?", [take_id]).fetchall()
+    if not rows:
+        raise ValueError(f"take {take_id} has no audio row in {wh.root}")
+    path, sha = rows[0]
+    if sha256_file(path) != sha:
+        raise ValueError(f"{path}: audio file changed since take {take_id} was ingested; run `gesturedb ingest`")
+    return load_audio(path, 16000).samples
+
+
+def take_words(wh: Warehouse, take_ids: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray, list[str]]]:
+    """Word intervals (starts, ends, words) of each take, in time order; takes without words get empty arrays."""
+    with _con(wh) as con:
+        t = con.execute("SELECT take_id, start_s, end_s, word FROM words WHERE list_contains(?, take_id) "
+                        "ORDER BY take_id, word_index", [list(take_ids)]).fetchnumpy()
+    out = {tid: (np.zeros(0), np.zeros(0), []) for tid in take_ids}
+    ids = np.asarray(t["take_id"], dtype=object)
+    for tid in np.unique(ids) if len(ids) else []:
+        m = ids == tid
+        out[str(tid)] = (np.asarray(t["start_s"][m], np.float64), np.asarray(t["end_s"][m], np.float64),
+                         [str(w) for w in np.asarray(t["word"], dtype=object)[m]])
+    return out
+
+
+@dataclass
+class StoredSkeleton:
+    """A speaker's full hierarchy from `skeletons`, enough to write a BVH or run forward kinematics."""
+
+    skeleton_id: str
+    names: list[str]
+    parents: np.ndarray
+    offsets: np.ndarray
+    channels: list[tuple[str, ...]]
+    end_site_parents: np.ndarray
+    end_site_offsets: np.ndarray
+    reference_row: np.ndarray
+    frame_time: float
+
+
+def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = None) -> StoredSkeleton:
+    """The skeleton most of a speaker's takes use (or the one named)."""
+    with _con(wh) as con:
+        if skeleton_id is None:
+            found = con.execute("SELECT skeleton_id FROM takes WHERE speaker_id = ? GROUP BY 1 "
+                                "ORDER BY count(*) DESC, 1 LIMIT 1", [int(speaker_id)]).fetchall()
+            if not found:
+                raise ValueError(f"speaker {speaker_id} has no committed takes in {wh.root}")
+            skeleton_id = found[0][0]
+        rows = con.execute("SELECT * FROM skeletons WHERE skeleton_id = ? ORDER BY joint_index",
+                           [skeleton_id]).to_arrow_table().to_pylist()
+    if not rows:
+        raise ValueError(f"skeleton {skeleton_id} not found in {wh.root}")
+    ends = [(r["joint_index"], r["end_site_offset"]) for r in rows if r["end_site_offset"] is not None]
+    return StoredSkeleton(
+        skeleton_id=skeleton_id, names=[r["joint"] for r in rows],
+        parents=np.array([r["parent_index"] for r in rows], np.int32),
+        offsets=np.array([r["offset"] for r in rows], np.float64),
+        channels=[tuple(r["channels"]) for r in rows],
+        end_site_parents=np.array([j for j, _ in ends], np.int32),
+        end_site_offsets=np.array([o for _, o in ends], np.float64).reshape(-1, 3),
+        reference_row=np.concatenate([np.asarray(r["reference_values"], np.float32) for r in rows]),
+        frame_time=float(rows[0]["frame_time"]))
+
+
+def take_poses(wh: Warehouse, take: TakeInfo) -> np.ndarray:
+    """One take's poses (F, 135) float32, read straight from its committed Parquet file."""
+    import pyarrow.parquet as pq
+
+    path = wh.partition_dir("poses", take.speaker_id) / f"{take.take_id}.{take.commit_id}.parquet"
+    t = pq.read_table(path, columns=["frame", "rotmat"])
+    frames = t.column("rotmat").combine_chunks().flatten().to_numpy().reshape(t.num_rows, -1)
+    order = np.argsort(t.column("frame").to_numpy(), kind="stable")
+    return np.ascontiguousarray(frames[order], np.float32)

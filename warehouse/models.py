@@ -1,0 +1,140 @@
+"""Encoder checkpoints and the `encoders` table: save, find and load trained or registered encoders."""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from gesturedb import PIPELINE_VERSION
+from warehouse.store import Warehouse
+
+KIND_PREFIX = {"gesture_vqvae": "vq", "phase_pae": "pae", "audio_units_mfcc": "mfcc",
+               "audio_units_vqwav2vec": "w2v", "text_minilm": "txt"}
+# What `--kind` names on the command line, and the encoder kinds each covers.
+KIND_GROUPS = {"gesture": ("gesture_vqvae",), "phase": ("phase_pae",),
+               "audio": ("audio_units_mfcc", "audio_units_vqwav2vec"), "text": ("text_minilm",)}
+_UNHASHED = {"history", "metrics"}  # timings and loss curves must not change an encoder's identity
+
+
+@dataclass
+class EncoderRecord:
+    """One row of `encoders`."""
+
+    encoder_id: str
+    kind: str
+    profile: str
+    config: dict
+    n_codes: int | None = None
+    model_id: str | None = None
+    weights_sha256: str | None = None
+    train_fingerprint: str | None = None
+    train_speakers: list[int] = field(default_factory=list)
+    train_split: str | None = None
+    train_takes: int = 0
+    train_frames: int = 0
+    metrics: dict = field(default_factory=dict)
+    checkpoint: str | None = None
+    created_at: datetime | None = None
+
+    def row(self) -> dict:
+        return {"encoder_id": self.encoder_id, "kind": self.kind, "profile": self.profile,
+                "config_json": json.dumps(self.config, sort_keys=True), "n_codes": self.n_codes,
+                "model_id": self.model_id, "weights_sha256": self.weights_sha256,
+                "train_fingerprint": self.train_fingerprint, "train_speakers": self.train_speakers,
+                "train_split": self.train_split, "train_takes": self.train_takes,
+                "train_frames": self.train_frames, "metrics_json": json.dumps(self.metrics, sort_keys=True),
+                "checkpoint": self.checkpoint, "pipeline_version": PIPELINE_VERSION,
+                "created_at": self.created_at or datetime.now(timezone.utc)}
+
+
+def _feed(h, obj) -> None:
+    if isinstance(obj, dict):
+        for k in sorted(obj, key=str):
+            if k in _UNHASHED:
+                continue
+            h.update(f"<{k}>".encode())
+            _feed(h, obj[k])
+    elif isinstance(obj, (list, tuple)):
+        for x in obj:
+            _feed(h, x)
+    elif hasattr(obj, "detach"):  # torch tensor
+        _feed(h, obj.detach().cpu().contiguous().numpy())
+    elif isinstance(obj, np.ndarray):
+        h.update(str(obj.dtype).encode() + str(obj.shape).encode())
+        h.update(np.ascontiguousarray(obj).tobytes())
+    else:
+        h.update(repr(obj).encode())
+
+
+def encoder_id_for(kind: str, *parts) -> str:
+    """Content id of an encoder: kind prefix + hash of its config and weights (history excluded)."""
+    h = hashlib.sha256(kind.encode())
+    for p in parts:
+        _feed(h, p)
+    return f"{KIND_PREFIX[kind]}-{h.hexdigest()[:12]}"
+
+
+def save_encoder(wh: Warehouse, record: EncoderRecord, state: dict | None) -> EncoderRecord:
+    """Write the checkpoint (torch.save of plain state) and the encoders row."""
+    import torch
+
+    from warehouse.rows import table_from_rows
+
+    if state is not None:
+        rel = Path("models") / record.kind / f"{record.encoder_id}.pt"
+        dest = wh.root / rel
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.with_suffix(".pt.tmp")
+        torch.save(state, tmp)
+        tmp.replace(dest)
+        record.checkpoint = str(rel)
+    record.created_at = record.created_at or datetime.now(timezone.utc)
+    wh.write_global("encoders", record.encoder_id, table_from_rows("encoders", [record.row()]))
+    return record
+
+
+def list_encoders(wh: Warehouse) -> list[EncoderRecord]:
+    """Every registered encoder, oldest first."""
+    rows = wh.read("encoders").to_pylist()
+    out = [EncoderRecord(
+        encoder_id=r["encoder_id"], kind=r["kind"], profile=r["profile"], config=json.loads(r["config_json"]),
+        n_codes=r["n_codes"], model_id=r["model_id"], weights_sha256=r["weights_sha256"],
+        train_fingerprint=r["train_fingerprint"], train_speakers=r["train_speakers"] or [],
+        train_split=r["train_split"], train_takes=r["train_takes"] or 0, train_frames=r["train_frames"] or 0,
+        metrics=json.loads(r["metrics_json"] or "{}"), checkpoint=r["checkpoint"], created_at=r["created_at"])
+        for r in rows]
+    return sorted(out, key=lambda e: e.created_at)
+
+
+def find_encoder(wh: Warehouse, group_or_kind: str, encoder_id: str | None = None) -> EncoderRecord:
+    """The encoder with this id, or the newest of a kind (or of a --kind group such as 'audio')."""
+    encoders = list_encoders(wh)
+    if encoder_id:
+        match = [e for e in encoders if e.encoder_id == encoder_id]
+        if not match:
+            raise ValueError(f"no encoder {encoder_id!r} in {wh.root}; known: "
+                             f"{', '.join(e.encoder_id for e in encoders) or 'none'}")
+        return match[0]
+    kinds = KIND_GROUPS.get(group_or_kind, (group_or_kind,))
+    match = [e for e in encoders if e.kind in kinds]
+    if not match:
+        raise ValueError(f"no {group_or_kind} encoder in {wh.root}: run `gesturedb train --kind "
+                         f"{group_or_kind if group_or_kind in KIND_GROUPS else 'all'}` first")
+    return match[-1]
+
+
+def load_state(wh: Warehouse, record: EncoderRecord) -> dict:
+    """The checkpoint of an encoder, loaded with weights_only=True."""
+    import torch
+
+    if record.checkpoint is None:
+        raise ValueError(f"encoder {record.encoder_id} ({record.kind}) has no checkpoint")
+    path = Path(record.checkpoint)
+    path = path if path.is_absolute() else wh.root / path
+    if not path.exists():
+        raise FileNotFoundError(f"checkpoint {path} of encoder {record.encoder_id} is missing")
+    return torch.load(path, map_location="cpu", weights_only=True)
