@@ -187,7 +187,11 @@ def run_encode(warehouse, workers: int = 0, **kwargs) -> EncodeSummary:
     """Run the encode flow with gesturedb's Prefect settings."""
     from flows.settings import flow_settings
 
+    import torch
+
     workers = workers or os.cpu_count() or 1
+    # Takes run in parallel threads; torch's own threads on top of them would oversubscribe the cores.
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
     with flow_settings():
         return encode.with_options(task_runner=ThreadPoolTaskRunner(max_workers=workers))(
             warehouse=str(warehouse), **kwargs)

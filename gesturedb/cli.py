@@ -72,7 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vqwav2vec", type=Path, help="official vq-wav2vec.pt / vq-wav2vec_kmeans.pt to use for audio "
                                                   "units instead of fitting MFCC units")
     p.add_argument("--trust-checkpoint", action="store_true",
-                   help="allow unpickling the vq-wav2vec checkpoint (it can run code: only for files you trust)")
+                   help="allow unpickling the vq-wav2vec checkpoint's pickled settings (a restricted unpickler that "
+                        "admits only data types; still, only for files whose origin you trust)")
     p.add_argument("--quiet", action="store_true", help="print only errors")
 
     p = sub.add_parser("encode", help="encode every take with the newest encoders (incremental)",

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
+import scipy.fft
 import scipy.sparse
 
 SAMPLE_RATE = 16000
@@ -183,10 +184,12 @@ def window_features(windows: np.ndarray, config: MFCCUnitConfig) -> np.ndarray:
         raise ValueError(f"windows must be (W, L>={RECEPTIVE_FIELD}), got shape {windows.shape}")
     frames = frame_signal(normalise_windows(windows))
     # pre-emphasis inside each frame keeps a step's input exactly its own 465 samples
-    emphasised = np.concatenate(
-        [frames[..., :1], frames[..., 1:] - _PRE_EMPHASIS * frames[..., :-1]], axis=-1)
-    spectrum = np.fft.rfft(emphasised * np.hanning(RECEPTIVE_FIELD).astype(np.float32), n=_N_FFT)
-    power = (spectrum.real ** 2 + spectrum.imag ** 2).astype(np.float32)
+    emphasised = np.empty(frames.shape, dtype=np.float32)
+    emphasised[..., 0] = frames[..., 0]
+    np.subtract(frames[..., 1:], _PRE_EMPHASIS * frames[..., :-1], out=emphasised[..., 1:])
+    emphasised *= np.hanning(RECEPTIVE_FIELD).astype(np.float32)
+    spectrum = scipy.fft.rfft(emphasised, n=_N_FFT, axis=-1)  # stays complex64, unlike np.fft
+    power = spectrum.real ** 2 + spectrum.imag ** 2
     log_mel = np.log(power @ mel_filterbank(config.n_mels) + _LOG_FLOOR)
     ceps = log_mel @ _dct_matrix(config.n_mels, config.n_mfcc)
     parts = [ceps]
@@ -199,10 +202,11 @@ def _nearest(x: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     """Index of the nearest centroid per row: x (G, n, d), centroids (G, k, d) -> (G, n) int64."""
     out = np.empty(x.shape[:2], dtype=np.int64)
     c_sq = np.einsum("gkd,gkd->gk", centroids, centroids)[:, None, :]
+    minus_2ct = np.ascontiguousarray(-2.0 * centroids.transpose(0, 2, 1), dtype=x.dtype)
     for start in range(0, x.shape[1], _ASSIGN_CHUNK):  # blocks bound memory, not a per-row loop
-        block = x[:, start: start + _ASSIGN_CHUNK]
         # ||x||^2 is the same for every centroid, so it does not change the argmin
-        score = c_sq - 2.0 * np.matmul(block, centroids.transpose(0, 2, 1))
+        score = np.matmul(x[:, start: start + _ASSIGN_CHUNK], minus_2ct)
+        score += c_sq
         out[:, start: start + _ASSIGN_CHUNK] = score.argmin(axis=-1)
     return out
 

@@ -79,7 +79,7 @@ class VQVAEConfig:
     def small(cls) -> VQVAEConfig:
         """CPU profile: trains to usable reconstruction on ~30k frames in about a minute on 2 cores."""
         return cls(n_codes=256, code_dim=64, width=64, window=64, stride=16, lr=1e-3,
-                   betas=(0.9, 0.999), batch_size=32, steps=1000)
+                   betas=(0.9, 0.999), batch_size=32, steps=1200)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-type dict (lists for tuples), safe for torch.load(weights_only=True) and JSON."""
@@ -182,7 +182,12 @@ def _decoder(code_dim: int, width: int, feature_dim: int) -> nn.Sequential:
     for _ in range(3):
         layers += [_res_stack(width, DILATIONS[::-1]),
                    nn.ConvTranspose1d(width, width, 4, stride=2, padding=1)]
-    layers.append(nn.Conv1d(width, feature_dim, 3, padding=1))
+    out = nn.Conv1d(width, feature_dim, 3, padding=1)
+    # Start at the mean pose (0 in normalised units). A randomly initialised output is jagged, and the
+    # L1 velocity/acceleration terms then spend the first ~100 steps flattening it instead of fitting.
+    nn.init.zeros_(out.weight)
+    nn.init.zeros_(out.bias)
+    layers.append(out)
     return nn.Sequential(*layers)
 
 
@@ -218,8 +223,9 @@ class EMACodebook(nn.Module):
         pick = (torch.randperm(m, device=z.device)[: self.n_codes] if m >= self.n_codes
                 else torch.randint(m, (self.n_codes,), device=z.device))
         self.embedding.copy_(z[pick])
-        # every code starts with its fair share of a batch, so none counts as dead before it had a chance
-        self.ema_count.fill_(m / self.n_codes)
+        # one assignment per batch, as Jukebox: with the default threshold a code that wins nothing in
+        # the next batch is restarted at once, which spreads the codes over the data early on
+        self.ema_count.fill_(1.0)
         self.ema_sum.copy_(self.embedding * self.ema_count[:, None])
         self.initialised.fill_(True)
 

@@ -9,11 +9,11 @@ velocity from the parametric sinusoids a * sin(2 pi (f t + p)) + b.
 Choices the brief left open:
 - "same" padding with an even kernel: PyTorch's rule, i.e. (K - 1) // 2 zeros on the left and the
   rest on the right (119 / 120 for K = 240), so every conv keeps the time length.
-- The convolutions are computed either directly (F.conv1d, "direct") or through zero-padded FFTs
-  ("fft"). Both compute the same linear map from the same Conv1d weights; the FFT route costs
-  O(T log T) instead of O(T K) per channel pair, which is where most of the batched speed-up
-  comes from. Training and encode_phase use "fft"; encode_phase_naive uses "direct" and so
-  doubles as a check of the FFT route.
+- The weights are ordinary Conv1d weights; the convolution itself is computed directly
+  (F.conv1d, "direct") or through zero-padded FFTs ("fft", O(T log T) instead of O(T K) per
+  channel pair). Training uses "fft". encode_phase by default shares the first (135-channel)
+  conv between the overlapping windows of a take (sliding_first_conv) and runs the rest with
+  "fft"; encode_phase_naive uses "direct" at batch size 1, so it also checks both fast routes.
 - Velocity: v[t] = x[t] - x[t-1] for t >= 1, and v[0] = v[1] (0 for a one-frame take), so the
   first frame does not get a spurious zero-velocity sample.
 - encode_phase pads the velocity sequence (the model's input) by edge replication: T // 2 frames
@@ -54,6 +54,12 @@ class PAEConfig:
     restart_period: int = 10_000
     restart_mult: int = 2
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.window < 4 or min(self.n_channels, self.hidden, self.n_features, self.fps) < 1:
+            raise ValueError(f"invalid PAEConfig sizes: {self}")
+        if min(self.batch_size, self.restart_period, self.restart_mult) < 1 or self.steps < 0:
+            raise ValueError(f"invalid PAEConfig schedule: {self}")
 
     @classmethod
     def paper(cls) -> PAEConfig:
@@ -109,8 +115,33 @@ class TrainedPAE:
 # Building blocks
 
 
+class _ContiguousComplexBmm(torch.autograd.Function):
+    """torch.bmm whose operands, forward and backward, are dense and conjugation-resolved.
+
+    CPU complex bmm on strided or lazily conjugated operands takes a per-matrix slow path (about
+    100x slower here); plain bmm's backward feeds it exactly such transposed-conjugate views.
+    """
+
+    @staticmethod
+    def forward(ctx, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        a, b = a.contiguous(), b.contiguous()
+        ctx.save_for_backward(a, b)
+        return torch.bmm(a, b)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        a, b = ctx.saved_tensors
+        grad = grad.contiguous()
+        ga = gb = None
+        if ctx.needs_input_grad[0]:
+            ga = torch.bmm(grad, b.transpose(1, 2).conj().resolve_conj().contiguous())
+        if ctx.needs_input_grad[1]:
+            gb = torch.bmm(a.transpose(1, 2).conj().resolve_conj().contiguous(), grad)
+        return ga, gb
+
+
 def _fast_fft_size(n: int) -> int:
-    """Smallest 2^a 3^b 5^c >= n: t + k - 1 = 479 is prime, and prime-length FFTs are slow."""
+    """Smallest 2^a 3^b 5^c >= n: lengths with large prime factors make slow FFTs."""
     m = n
     while True:
         r = m
@@ -122,7 +153,9 @@ def _fast_fft_size(n: int) -> int:
         m += 1
 
 
-def same_conv1d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, method: str = "fft") -> torch.Tensor:
+def same_conv1d(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, method: str = "fft"
+) -> torch.Tensor:
     """Conv1d (cross-correlation) with PyTorch's 'same' padding, computed directly or via FFT."""
     if method == "direct":
         return F.conv1d(x, weight, bias, padding="same")
@@ -130,12 +163,15 @@ def same_conv1d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None
         raise ValueError(f"unknown conv method {method!r}; expected one of {CONV_METHODS}")
     t, k = x.shape[-1], weight.shape[-1]
     left = (k - 1) // 2
-    n = _fast_fft_size(t + k - 1)  # >= t + k - 1, so the circular product is the linear convolution
+    # The linear convolution spans t + k - 1 samples but only [k-1-left, k-1-left+t) is kept; a
+    # circular length >= t + k - 1 - left lets the wrapped-around tail land only on discarded
+    # samples (360 instead of 479 for t = k = 240).
+    n = _fast_fft_size(t + k - 1 - left)
     # Cross-correlation = convolution with the flipped kernel.
     xf = torch.fft.rfft(x, n=n)  # (B, I, N')
     wf = torch.fft.rfft(weight.flip(-1), n=n)  # (O, I, N')
-    # Per frequency bin a (B, I) @ (I, O) matmul; bmm over bins beats a complex einsum here.
-    yf = torch.bmm(xf.permute(2, 0, 1), wf.permute(2, 1, 0)).permute(1, 2, 0)
+    # Per frequency bin a (B, I) @ (I, O) matmul.
+    yf = _ContiguousComplexBmm.apply(xf.permute(2, 0, 1), wf.permute(2, 1, 0)).permute(1, 2, 0)
     y = torch.fft.irfft(yf, n=n)[..., k - 1 - left : k - 1 - left + t]
     return y if bias is None else y + bias[:, None]
 
@@ -185,9 +221,15 @@ class PeriodicAutoencoder(nn.Module):
         return same_conv1d(x, layer.weight, layer.bias, method or self.conv_method)
 
     def encode(self, v: torch.Tensor, method: str | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Latent curves (B, C, T) and params phase/frequency/amplitude/offset (B, C) of velocity windows."""
+        """Latent curves (B, C, T) and params phase/frequency/amplitude/offset (B, C); method overrides conv_method."""
         self._check_input(v)
-        y = torch.tanh(self.enc_norm(self._conv(self.enc1, v, method)))
+        return self.encode_hidden(self._conv(self.enc1, v, method), method)
+
+    def encode_hidden(
+        self, h: torch.Tensor, method: str | None = None
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """encode() from the first conv's output h (B, hidden, T): norm, tanh, second conv, FFT and phase."""
+        y = torch.tanh(self.enc_norm(h))
         latent = self._conv(self.enc2, y, method)
         frequency, amplitude, offset = fft_parameters(latent, self.config.fps)
         xy = torch.einsum("bct,cjt->bcj", latent, self.phase_weight) + self.phase_bias
@@ -209,7 +251,9 @@ class PeriodicAutoencoder(nn.Module):
     def _check_input(self, v: torch.Tensor) -> None:
         cfg = self.config
         if v.ndim != 3 or v.shape[1] != cfg.n_features or v.shape[2] != cfg.window:
-            raise ValueError(f"expected velocity windows (B, {cfg.n_features}, {cfg.window}), got {tuple(v.shape)}")
+            raise ValueError(
+                f"expected velocity windows (B, {cfg.n_features}, {cfg.window}), got {tuple(v.shape)}"
+            )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -259,8 +303,13 @@ def _padded_velocity(trained: TrainedPAE, take: np.ndarray) -> torch.Tensor:
 # Training
 
 
-def _training_windows(takes: list[np.ndarray], mean: np.ndarray, std: np.ndarray, window: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """All takes' velocities side by side (D, N) and the start columns of every in-take window."""
+def _training_windows(
+    takes: list[np.ndarray], mean: np.ndarray, std: np.ndarray, window: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """All takes' velocities side by side (D, N) and the start columns of every in-take window.
+
+    Takes shorter than one window add no windows (they still count in the normaliser).
+    """
     vels = [take_velocity(t, mean, std) for t in takes if t.shape[0] >= window]
     if not vels:
         raise ValueError(f"no take has at least window={window} frames")
@@ -288,7 +337,9 @@ def train_pae(takes: list[np.ndarray], config: PAEConfig | None = None) -> Train
         torch.manual_seed(config.seed)
         model = PeriodicAutoencoder(config)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(opt, T_0=config.restart_period, T_mult=config.restart_mult)
+    sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(
+        opt, T_0=config.restart_period, T_mult=config.restart_mult
+    )
     model.train()
     history: list[float] = []
     for _ in range(config.steps):
@@ -324,23 +375,87 @@ def _eval_mse(model: PeriodicAutoencoder, big: torch.Tensor, starts: torch.Tenso
 # Inference
 
 
+def sliding_first_conv(
+    padded: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, n_windows: int
+) -> torch.Tensor:
+    """same_conv1d of all windows padded[:, c : c + T], c < n_windows, sharing work between them.
+
+    Windows of one sequence overlap, so the per-(sample, kernel tap) products
+    H[s, :, m] = W[:, :, m] @ padded[:, s] are computed once for all windows (one GEMM). Output tap
+    tau of window c sums diag[c + tau, :, m] = H[c + tau + m - L, :, m] over the taps m whose input
+    lies inside the window; with kernel length == T that range is a suffix [L - tau, K) for tau < L
+    and a prefix [0, T + L - tau) otherwise, i.e. one entry of a cumulative sum along m. Cost per
+    window: I*O*K multiply-adds instead of I*O*K*T. Returns (n_windows, O, T).
+    """
+    n_in, n_s = padded.shape
+    n_out, _, k = weight.shape
+    t = n_s - n_windows + 1
+    if k != t:
+        raise ValueError(f"sliding_first_conv needs kernel length == window ({k} != {t})")
+    left = (k - 1) // 2
+    row = n_out * k
+    # H with taps innermost, so the scans below run along contiguous memory (2x faster on CPU).
+    # Zero rows before and after keep the skewed view in bounds; they only meet taps outside the window.
+    h = padded.new_empty(n_s + k - 1, row)
+    h[:left].zero_()
+    h[left + n_s :].zero_()
+    torch.mm(padded.T, weight.permute(1, 0, 2).reshape(n_in, row), out=h[left : left + n_s])
+    diag = h.as_strided((n_s, n_out, k), (row, k, row + 1))  # diag[u, o, m] = H[u + m - L, o, m]
+    # Split the taps at L: tau >= L needs all of taps [0, L) plus a prefix of [L, K); tau < L all of
+    # [L, K) plus a suffix of [0, L). Each half is scanned once; the other half is a plain sum.
+    head, tail = diag[..., :left], diag[..., left:]
+    head_sum, tail_sum = head.sum(-1), tail.sum(-1)  # (S, O)
+    tail_scan = tail.cumsum(-1)  # [u, o, i] = taps L .. L + i
+    head_scan = F.pad(head.flip(-1), (1, 0)).cumsum(-1)  # [u, o, i] = taps L - i .. L - 1 (i = 0: none)
+    # The wanted entries move one row and one tap per tau, so they are strided views, not gathers.
+    # tau < L: head_scan[c + tau, o, tau]; tau >= L: tail_scan[c + tau, o, T - 1 - tau].
+    hw, tw = left + 1, k - left
+    early = head_scan.as_strided((n_windows, n_out, left), (n_out * hw, hw, n_out * hw + 1))
+    late = tail_scan.as_strided(
+        (n_windows, n_out, t - left), (n_out * tw, tw, n_out * tw - 1), left * n_out * tw + t - 1 - left
+    )
+    early = early + tail_sum.as_strided((n_windows, n_out, left), (n_out, 1, n_out))
+    late = late + head_sum.as_strided((n_windows, n_out, t - left), (n_out, 1, n_out), left * n_out)
+    out = torch.cat([early, late], dim=-1)  # (n_windows, O, T)
+    return out if bias is None else out + bias[:, None]
+
+
 def _to_features(parts: list[dict[str, torch.Tensor]]) -> PhaseFeatures:
     cat = {k: torch.cat([p[k] for p in parts]).numpy().astype(np.float32) for k in parts[0]}
-    return PhaseFeatures(phase=cat["phase"], frequency=cat["frequency"], amplitude=cat["amplitude"], offset=cat["offset"])
+    return PhaseFeatures(**{name: cat[name] for name in ("phase", "frequency", "amplitude", "offset")})
+
+
+ENCODE_METHODS = ("sliding", "fft", "direct")
 
 
 @torch.no_grad()
-def encode_phase(trained: TrainedPAE, take: np.ndarray, batch_windows: int = 256, method: str = "fft") -> PhaseFeatures:
-    """Phase features (F, C) of every frame from its centred window, in batches of batch_windows windows."""
+def encode_phase(
+    trained: TrainedPAE, take: np.ndarray, batch_windows: int = 512, method: str = "sliding"
+) -> PhaseFeatures:
+    """Phase features (F, C) of every frame from its centred window, batch_windows windows per forward.
+
+    method "sliding" shares the first conv between overlapping windows (sliding_first_conv) and
+    runs the rest as FFT convs; "fft" / "direct" unfold the windows and run model.encode with that
+    conv route. All three compute the same function.
+    """
     if batch_windows < 1:
         raise ValueError(f"batch_windows must be >= 1, got {batch_windows}")
+    if method not in ENCODE_METHODS:
+        raise ValueError(f"unknown encode method {method!r}; expected one of {ENCODE_METHODS}")
     model = trained.model.eval()
     window = trained.config.window
-    windows = _padded_velocity(trained, take).unfold(1, window, 1)  # (D, F, T) view, no copy
+    padded = _padded_velocity(trained, take)
+    n_frames = padded.shape[1] - window + 1
     parts = []
-    for s in range(0, windows.shape[1], batch_windows):
-        batch = windows[:, s : s + batch_windows].permute(1, 0, 2).contiguous()
-        parts.append(model.encode(batch, method)[1])
+    for s in range(0, n_frames, batch_windows):
+        n = min(batch_windows, n_frames - s)
+        if method == "sliding":
+            chunk = padded[:, s : s + n + window - 1]
+            h = sliding_first_conv(chunk, model.enc1.weight, model.enc1.bias, n)
+            parts.append(model.encode_hidden(h, "fft")[1])
+        else:
+            batch = padded[:, s : s + n + window - 1].unfold(1, window, 1).permute(1, 0, 2).contiguous()
+            parts.append(model.encode(batch, method)[1])
     return _to_features(parts)
 
 
@@ -350,7 +465,8 @@ def encode_phase_naive(trained: TrainedPAE, take: np.ndarray, method: str = "dir
     model = trained.model.eval()
     window = trained.config.window
     padded = _padded_velocity(trained, take)
-    parts = [model.encode(padded[None, :, c : c + window], method)[1] for c in range(padded.shape[1] - window + 1)]
+    n_frames = padded.shape[1] - window + 1
+    parts = [model.encode(padded[None, :, c : c + window], method)[1] for c in range(n_frames)]
     return _to_features(parts)
 
 
@@ -388,6 +504,6 @@ def trained_from_checkpoint(d: dict) -> TrainedPAE:
 
 __all__ = [
     "PAEConfig", "PhaseFeatures", "TrainedPAE", "PeriodicAutoencoder", "fit_normalizer", "velocity",
-    "take_velocity", "same_conv1d", "fft_parameters", "window_times", "train_pae", "encode_phase",
-    "encode_phase_naive", "state_for_checkpoint", "trained_from_checkpoint",
+    "take_velocity", "same_conv1d", "sliding_first_conv", "fft_parameters", "window_times", "train_pae",
+    "encode_phase", "encode_phase_naive", "state_for_checkpoint", "trained_from_checkpoint",
 ]

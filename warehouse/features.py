@@ -54,8 +54,8 @@ def load_poses(wh: Warehouse, take_ids: list[str]) -> dict[str, np.ndarray]:
     if not take_ids:
         return {}
     with _con(wh) as con:
-        t = con.execute("SELECT take_id, rotmat FROM poses WHERE list_contains(?, take_id) ORDER BY take_id, frame",
-                        [list(take_ids)]).to_arrow_table()
+        t = con.sql("SELECT take_id, rotmat FROM poses WHERE list_contains($ids, take_id) ORDER BY take_id, frame",
+                    params={"ids": list(take_ids)}).to_arrow_table()
     ids = t.column("take_id").to_numpy(zero_copy_only=False)
     flat = t.column("rotmat").combine_chunks().flatten().to_numpy().astype(np.float32, copy=False)
     frames = flat.reshape(len(ids), -1)
@@ -171,8 +171,8 @@ def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = N
             if not found:
                 raise ValueError(f"speaker {speaker_id} has no committed takes in {wh.root}")
             skeleton_id = found[0][0]
-        rows = con.execute("SELECT * FROM skeletons WHERE skeleton_id = ? ORDER BY joint_index",
-                           [skeleton_id]).to_arrow_table().to_pylist()
+        rows = con.sql("SELECT * FROM skeletons WHERE skeleton_id = $id ORDER BY joint_index",
+                       params={"id": skeleton_id}).to_arrow_table().to_pylist()
     if not rows:
         raise ValueError(f"skeleton {skeleton_id} not found in {wh.root}")
     ends = [(r["joint_index"], r["end_site_offset"]) for r in rows if r["end_site_offset"] is not None]
