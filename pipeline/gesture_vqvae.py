@@ -20,10 +20,11 @@ FEATURE_DIM = 135
 FRAMES_PER_CODE = 8  # three stride-2 stages
 DILATIONS = (1, 3, 9)
 SIGNATURE_REPEATS = 30
-# Context kept on each side of an encoding chunk. The encoder sees 201 frames either side of a code
-# (stage 1: 2+52, stage 2: +6+104, stage 3: +12+208+16, halved), so 256 makes chunked codes equal
-# to whole-take codes.
+# Context kept on each side of an encoding chunk. A code's receptive field is about 400 frames
+# (each stage's k=4 conv plus its dilated stack, 2*(1+3+9) steps, at that stage's frame spacing), i.e.
+# about 200 either side, so 256 frames of context make chunked codes equal whole-take codes.
 _HALO = 256
+_FORMAT = "gesturedb.gesture_vqvae/1"
 _LOSS_KEYS = ("loss", "recon", "commit", "vel", "acc", "perplexity", "restarts")
 
 logger = logging.getLogger(__name__)
@@ -79,7 +80,7 @@ class VQVAEConfig:
     def small(cls) -> VQVAEConfig:
         """CPU profile: trains to usable reconstruction on ~30k frames in about a minute on 2 cores."""
         return cls(n_codes=256, code_dim=64, width=64, window=64, stride=16, lr=1e-3,
-                   betas=(0.9, 0.999), batch_size=32, steps=1200)
+                   betas=(0.9, 0.999), batch_size=32, steps=1000)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-type dict (lists for tuples), safe for torch.load(weights_only=True) and JSON."""
@@ -322,7 +323,12 @@ class GestureVQVAE(nn.Module):
 
 @dataclass
 class TrainedVQVAE:
-    """A trained model with its normaliser, config, per-step loss history and final metrics."""
+    """A trained model with its normaliser, config, per-step loss history and final metrics.
+
+    metrics: recon_l1 (training windows, normalised units), recon_l1_features (same, raw units),
+    codes_used, codebook_usage (fraction of codes) and perplexity over the codes of the training
+    takes, n_windows, n_codes_encoded, train_seconds (wall time, the one non-deterministic entry).
+    """
 
     model: GestureVQVAE
     mean: np.ndarray  # (D,) float32
@@ -456,9 +462,9 @@ def encode_takes(trained: TrainedVQVAE, takes: list[np.ndarray], chunk_frames: i
                  batch_frames: int = 32768) -> list[np.ndarray]:
     """Codes (floor(F/8),) int64 per take; the trailing F mod 8 frames of a take are dropped.
 
-    A take up to chunk_frames + 512 frames is encoded whole. A longer one is cut into chunks of
+    A take of up to chunk_frames + 512 frames is encoded whole. A longer one is cut into chunks of
     `chunk_frames` with 256 frames of context either side (beyond the encoder's reach, so the codes
-    equal whole-take encoding); all chunks of all takes go through the encoder together, at most
+    equal whole-take encoding); the chunks of all takes go through the encoder together, at most
     `batch_frames` frames per pass.
     """
     model, cfg = trained.model, trained.config
@@ -466,31 +472,37 @@ def encode_takes(trained: TrainedVQVAE, takes: list[np.ndarray], chunk_frames: i
     takes = _check_takes(takes, cfg.feature_dim)
     core = max(FRAMES_PER_CODE, chunk_frames // FRAMES_PER_CODE * FRAMES_PER_CODE)
     width = core + 2 * _HALO
-    out: list[np.ndarray | None] = [None] * len(takes)
-    chunks, plans = [], []
-    for i, take in enumerate(takes):  # per take, vectorised over its frames
-        n = len(take) // FRAMES_PER_CODE * FRAMES_PER_CODE
-        x = torch.from_numpy(trained.normalise(take[:n])).to(device)
-        if n <= width:
-            out[i] = model.encode(x[None])[0].cpu().numpy() if n else np.zeros(0, dtype=np.int64)
-            continue
-        starts, cores = _chunk_plan(n, core, _HALO)
-        chunks.append(x[torch.from_numpy(starts).to(device)[:, None] + torch.arange(width, device=device)])
-        plans.append((i, n, cores))
-    if chunks:
-        all_chunks = torch.cat(chunks)
-        per_pass = max(1, batch_frames // width)
-        codes = torch.cat([model.encode(all_chunks[j : j + per_pass])
-                           for j in range(0, len(all_chunks), per_pass)]).cpu().numpy()
-        first = 0
-        core_c, width_c = core // FRAMES_PER_CODE, width // FRAMES_PER_CODE
-        for i, n, cores in plans:
-            k = len(cores)
-            # past a take's end the index is clipped, and those codes are cut off by the final slice
-            pos = np.minimum(cores[:, None] // FRAMES_PER_CODE + np.arange(core_c), width_c - 1)
-            out[i] = codes[first : first + k][np.arange(k)[:, None], pos].reshape(-1)[: n // FRAMES_PER_CODE]
-            first += k
-    return [o.astype(np.int64) for o in out]
+    lengths = np.array([len(t) // FRAMES_PER_CODE * FRAMES_PER_CODE for t in takes], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    raw = np.concatenate([t[:n] for t, n in zip(takes, lengths)]) if takes else np.zeros((0, cfg.feature_dim))
+    frames = torch.from_numpy(trained.normalise(raw)).to(device)
+
+    out: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * len(takes)
+    starts, plans = [], []
+    for i, (off, n) in enumerate(zip(offsets, lengths)):  # per take, vectorised over its frames
+        if 0 < n <= width:
+            out[i] = model.encode(frames[off : off + n][None])[0].cpu().numpy()
+        elif n > width:
+            chunk_starts, cores = _chunk_plan(int(n), core, _HALO)
+            starts.append(off + chunk_starts)
+            plans.append((i, int(n), cores))
+    if not plans:
+        return out
+    starts_t = torch.from_numpy(np.concatenate(starts)).to(device)
+    span = torch.arange(width, device=device)
+    per_pass = max(1, batch_frames // width)
+    # chunks are gathered pass by pass, so at most one pass of overlapping copies exists at a time
+    codes = torch.cat([model.encode(frames[starts_t[j : j + per_pass, None] + span])
+                       for j in range(0, len(starts_t), per_pass)]).cpu().numpy()
+    core_c, width_c = core // FRAMES_PER_CODE, width // FRAMES_PER_CODE
+    first = 0
+    for i, n, cores in plans:
+        k = len(cores)
+        # past a take's end the index is clipped, and those codes are cut off by the final slice
+        pos = np.minimum(cores[:, None] // FRAMES_PER_CODE + np.arange(core_c), width_c - 1)
+        out[i] = codes[first : first + k][np.arange(k)[:, None], pos].reshape(-1)[: n // FRAMES_PER_CODE]
+        first += k
+    return out
 
 
 def _check_codes(codes: np.ndarray, n_codes: int) -> np.ndarray:
@@ -528,7 +540,7 @@ def code_signatures(trained: TrainedVQVAE) -> np.ndarray:
 def state_for_checkpoint(trained: TrainedVQVAE) -> dict[str, Any]:
     """Plain dict of config, state_dict, mean/std tensors, history and metrics (torch.save-able)."""
     return {
-        "format": "gesturedb.gesture_vqvae/1",
+        "format": _FORMAT,
         "config": trained.config.to_dict(),
         "state_dict": {k: v.detach().cpu().clone() for k, v in trained.model.state_dict().items()},
         "mean": torch.from_numpy(np.asarray(trained.mean, dtype=np.float32).copy()),
@@ -541,6 +553,8 @@ def state_for_checkpoint(trained: TrainedVQVAE) -> dict[str, Any]:
 
 def trained_from_checkpoint(d: dict[str, Any], device: str | torch.device = "cpu") -> TrainedVQVAE:
     """Rebuild a TrainedVQVAE (model in eval mode) from state_for_checkpoint's dict."""
+    if d.get("format") != _FORMAT:
+        raise ValueError(f"not a gesture VQ-VAE checkpoint (format {d.get('format')!r}, expected {_FORMAT!r})")
     config = VQVAEConfig.from_dict(dict(d["config"]))
     model = GestureVQVAE(config)
     model.load_state_dict(d["state_dict"])

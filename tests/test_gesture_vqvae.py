@@ -220,6 +220,18 @@ def test_encode_takes_equals_model_encode(trained, takes):
         assert codes[-1].shape == (0,) and codes[-1].dtype == np.int64
 
 
+def test_receptive_field_fits_the_chunk_context():
+    # encode_takes keeps 256 frames of context around each chunk; a code must not see further
+    torch.manual_seed(0)
+    model = GestureVQVAE(TINY)
+    x = torch.randn(1, 1024, FEATURE_DIM, requires_grad=True)
+    model.encode_latents(x)[0, 64].sum().backward()
+    seen = (x.grad[0].abs().sum(1) > 0).nonzero().flatten()
+    first, last = 64 * 8, 64 * 8 + 7
+    assert first - seen.min().item() <= 256 and seen.max().item() - last <= 256
+    assert first - seen.min().item() > 128  # the context is needed, not an arbitrary margin
+
+
 def test_decode_codes_denormalises(trained):
     codes = np.array([0, 3, 3, 7, 1])
     frames = decode_codes(trained, codes)
@@ -251,3 +263,5 @@ def test_checkpoint_round_trip_weights_only(trained, takes, tmp_path):
     for a, b in zip(encode_takes(restored, takes), encode_takes(trained, takes)):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(code_signatures(restored), code_signatures(trained))
+    with pytest.raises(ValueError, match="checkpoint"):
+        trained_from_checkpoint({"state_dict": {}})

@@ -46,7 +46,7 @@ STATS_VIEWS = {
              p AS (SELECT encoder_id, code, n, n / sum(n) OVER (PARTITION BY encoder_id) AS p FROM counts)
         SELECT p.encoder_id, any_value(e.n_codes) AS n_codes, count(*) AS used_codes,
                any_value(e.n_codes) - count(*) AS dead_codes, round(count(*) / any_value(e.n_codes), 4) AS usage,
-               round(exp(-sum(p * ln(p))), 3) AS perplexity, sum(n) AS units
+               round(exp(-sum(p * ln(p))), 3) AS perplexity, CAST(sum(n) AS BIGINT) AS units
         FROM p JOIN encoders e USING (encoder_id) GROUP BY p.encoder_id""",
     "audio_unit_histogram": """
         SELECT encoder_id, 0 AS "group", g0 AS unit, count(*) AS n FROM audio_units GROUP BY encoder_id, g0

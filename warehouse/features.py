@@ -57,7 +57,7 @@ def load_poses(wh: Warehouse, take_ids: list[str]) -> dict[str, np.ndarray]:
         t = con.sql("SELECT take_id, rotmat FROM poses WHERE list_contains($ids, take_id) ORDER BY take_id, frame",
                     params={"ids": list(take_ids)}).to_arrow_table()
     ids = t.column("take_id").to_numpy(zero_copy_only=False)
-    flat = t.column("rotmat").combine_chunks().flatten().to_numpy().astype(np.float32, copy=False)
+    flat = np.array(t.column("rotmat").combine_chunks().flatten().to_numpy(), np.float32)  # writable copy
     frames = flat.reshape(len(ids), -1)
     starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]]) if len(ids) else np.array([], int)
     bounds = np.r_[starts, len(ids)]
