@@ -6,6 +6,7 @@ VQ-VAE untrained. Last line: one JSON object.
 """
 from __future__ import annotations
 
+import flows.settings  # noqa: F401  (quiet model loading, no telemetry)
 import json
 import os
 import time

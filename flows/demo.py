@@ -37,4 +37,12 @@ def run_demo(warehouse: str | Path, corpus: str | Path | None = None, workers: i
 
     encoders = run_train(warehouse, profile="small", steps=steps, quiet=quiet)
     encoded = run_encode(warehouse, workers=workers, quiet=quiet)
+    # End to end: gestures for a held-out take's speech, then Table 3 on the test split.
+    from flows.evaluate import run_evaluate
+    from flows.generate import generate
+
+    held_out = corpus / "2" / "2_scott_0_1_1"
+    generate(warehouse, held_out.with_suffix(".wav"), 2, held_out.with_suffix(".TextGrid"),
+             out=warehouse / "demo_generation.bvh", quiet=quiet)
+    run_evaluate(warehouse, split="test", max_seconds=30.0, quiet=quiet)
     return DemoResult(ingest, encoders, encoded)

@@ -108,6 +108,38 @@ def build_parser() -> argparse.ArgumentParser:
     q = stats.add_parser("usage", help="codebook and audio-unit usage per encoder")
     q.add_argument("--warehouse", required=True, type=Path)
 
+    p = sub.add_parser("generate", help="gestures for new speech by motion matching, written as BVH",
+                       description="QPGesture's search (steps of 4 codes; audio-unit Levenshtein and text cosine "
+                                   "ranked with pose continuity; phase picks between the audio and the text "
+                                   "candidate) over one speaker's database, decoded by the VQ-VAE to a full-skeleton "
+                                   "60 fps BVH. Recorded in the generations table.")
+    p.add_argument("--warehouse", required=True, type=Path)
+    p.add_argument("--audio", required=True, type=Path, help="query speech (any length >= 0.5 s, any format)")
+    p.add_argument("--textgrid", type=Path, help="its words; without one the text term is off")
+    p.add_argument("--speaker", type=int, required=True, help="speaker whose database and skeleton to use")
+    p.add_argument("--out", type=Path, help="BVH to write")
+    p.add_argument("--preview", type=Path, help="GIF stick-figure animation of the upper body")
+    p.add_argument("--split", default="train", help="database split (default: train)")
+    p.add_argument("--mode", choices=["full", "audio_only", "text_only", "no_phase", "random"], default="full")
+    p.add_argument("--exclude-take", action="append", default=[], help="control mask: leave out a take")
+    p.add_argument("--exclude-emotion", action="append", default=[], help="control mask: leave out an emotion")
+    p.add_argument("--substitute", action="append", default=[], metavar="FROM:TO",
+                   help="replace a code in the output, e.g. 318:260 (switches the hand in the paper)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--encoder", action="append", default=[], help="encoder_id to use (default: newest per kind)")
+
+    p = sub.add_parser("evaluate", help="objective metrics (QPGesture Table 3) on a split",
+                       description="Generate every held-out range of a split from the train-split database of its "
+                                   "speaker with our search and the baselines (random windows, audio-only, "
+                                   "text-only, no phase), score them against ground truth (jerk, acceleration, "
+                                   "global and per-sequence CCA, diversity, beat-align, Hellinger distance of "
+                                   "velocity histograms), write the evaluations table and print the table.")
+    p.add_argument("--warehouse", required=True, type=Path)
+    p.add_argument("--split", default="test")
+    p.add_argument("--speakers", type=_speakers)
+    p.add_argument("--max-seconds", type=float, default=60.0, help="cut each query to this length")
+    p.add_argument("--seed", type=int, default=0)
+
     p = sub.add_parser("sql", help="run SQL against the warehouse catalog",
                        description="Run one SQL statement on WAREHOUSE/catalog.duckdb (read-only). Views: takes, "
                                    "splits, skeletons, poses, audio, words, annotations, ingest_errors, "
@@ -200,6 +232,32 @@ def main(argv: list[str] | None = None) -> int:
             from gesturedb.stats import run_stats
 
             return run_stats(args, _print_result)
+        if args.command == "generate":
+            from flows.generate import generate
+            from warehouse.models import KIND_GROUPS, find_encoder
+            from warehouse.store import Warehouse
+
+            subs = {}
+            for item in args.substitute:
+                a, _, b = item.partition(":")
+                if not (a.isdigit() and b.isdigit()):
+                    raise ValueError(f"--substitute takes FROM:TO code pairs like 318:260, not {item!r}")
+                subs[int(a)] = int(b)
+            ids = {}
+            for e in args.encoder:
+                kind = find_encoder(Warehouse(args.warehouse), "", e).kind
+                ids[next(g for g, ks in KIND_GROUPS.items() if kind in ks)] = e
+            gen = generate(args.warehouse, args.audio, args.speaker, args.textgrid, args.out, args.preview,
+                           args.split, args.mode, args.exclude_take, args.exclude_emotion, subs, args.seed, ids)
+            print(f"generation {gen.generation_id}: {len(gen.result.codes)} codes, {gen.n_frames} frames"
+                  + (f" -> {gen.output_bvh}" if gen.output_bvh else ""))
+            return 0
+        if args.command == "evaluate":
+            from flows.evaluate import run_evaluate
+
+            run_evaluate(args.warehouse, split=args.split, speakers=args.speakers, max_seconds=args.max_seconds,
+                         seed=args.seed)
+            return 0
         if args.command == "sql":
             from warehouse.catalog import query
             from warehouse.store import Warehouse

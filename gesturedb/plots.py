@@ -57,3 +57,36 @@ def stick_figure(positions: np.ndarray, parents: np.ndarray, highlight: set[int]
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def stick_animation(positions: np.ndarray, parents: np.ndarray, names: list[str], path: str | Path,
+                    fps: int = 60, every: int = 3, max_seconds: float = 20.0) -> Path:
+    """An animated GIF of the upper body as a stick figure: every `every`-th frame of the first `max_seconds`."""
+    plt = _pyplot()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from pipeline.upper_body import UPPER_BODY_JOINTS
+
+    keep = [names.index(j) for j in UPPER_BODY_JOINTS if j in names]
+    bones = [(int(parents[j]), j) for j in keep if parents[j] in keep]
+    frames = positions[: int(max_seconds * fps): every]
+    lo, hi = frames[:, keep].min((0, 1)), frames[:, keep].max((0, 1))
+    centre, half = (lo + hi) / 2, max((hi - lo).max() / 2, 1.0)
+    fig = plt.figure(figsize=(3.5, 4))
+    ax = fig.add_subplot(projection="3d")
+    lines = [ax.plot([], [], [], color="#c0392b", lw=2)[0] for _ in bones]
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[2] - half, centre[2] + half)
+    ax.set_zlim(centre[1] - half, centre[1] + half)
+    ax.view_init(elev=10, azim=-90)
+    ax.set_axis_off()
+
+    def draw(i: int):
+        p = frames[i]
+        for line, (a, b) in zip(lines, bones):
+            line.set_data_3d([p[a, 0], p[b, 0]], [p[a, 2], p[b, 2]], [p[a, 1], p[b, 1]])
+        return lines
+
+    FuncAnimation(fig, draw, frames=len(frames), blit=False).save(str(path), writer=PillowWriter(fps=fps // every))
+    plt.close(fig)
+    return Path(path)

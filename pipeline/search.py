@@ -80,6 +80,8 @@ MODES = ("full", "audio_only", "text_only", "no_phase", "random")
 _TEXT_SCREEN_TOL = 1e-4
 # Elements per (steps x positions) block, bounding the temporary matrices at 16x database size.
 _BLOCK_ELEMENTS = 1 << 23
+# Database text rows per matrix product: big blocks keep sgemm efficient (small ones cost ~40%).
+_TEXT_ROWS_PER_MATMUL = 1 << 18
 # Symbols below this are relabelled through a lookup table (unit symbols stop at 320 * 320).
 _LUT_LIMIT = 1 << 22
 # rapidfuzz threads; 1 is as fast as 2 on a busy 2-core machine and leaves BLAS its cores.
@@ -231,8 +233,8 @@ def normalise_rows(x: np.ndarray) -> np.ndarray:
     """L2-normalise along the last axis in float32; all-zero rows stay zero."""
     x = np.asarray(x, dtype=np.float32)
     norm = np.sqrt(np.einsum("...d,...d->...", x, x, dtype=np.float64))
-    scale = np.divide(1.0, norm, out=np.zeros_like(norm), where=norm > 0)
-    return (x * scale[..., None]).astype(np.float32)
+    scale = np.divide(1.0, norm, out=np.zeros_like(norm), where=norm > 0).astype(np.float32)
+    return x * scale[..., None]  # float32 throughout: the 16x benchmark database is 1.7 GB of text
 
 
 # ---------------------------------------------------------------------------------------------
@@ -305,12 +307,14 @@ def _remap(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a_map, np.where(hit, pos + 1, len(alphabet) + 1)
 
 
-def _levenshtein_rapidfuzz(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _levenshtein_rapidfuzz(a: np.ndarray, b: np.ndarray, block_rows: int | None = None):
+    """Yield (first row, distances) over blocks of `a`, the `b` strings built once."""
     a_map, b_map = _remap(a, b)
-    return _rf_process.cdist(
-        _as_strings(a_map), _as_strings(b_map), scorer=_rf_levenshtein.distance,
-        dtype=np.int32, workers=_RAPIDFUZZ_WORKERS,
-    )
+    a_str, b_str = _as_strings(a_map), _as_strings(b_map)
+    step = block_rows or max(1, len(a_str))
+    for r in range(0, len(a_str), step):
+        yield r, _rf_process.cdist(a_str[r:r + step], b_str, scorer=_rf_levenshtein.distance,
+                                   dtype=np.int32, workers=_RAPIDFUZZ_WORKERS)
 
 
 def _levenshtein_numpy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -333,15 +337,23 @@ def levenshtein_matrix(a: np.ndarray, b: np.ndarray, backend: str = "auto") -> n
     b = np.atleast_2d(np.asarray(b, dtype=np.int64))
     if a.shape[1] == 0 or b.shape[1] == 0:
         return np.maximum(a.shape[1], b.shape[1]) * np.ones((len(a), len(b)), dtype=np.int32)
+    return np.concatenate([d for _, d in _levenshtein_blocks(a, b, backend)], axis=0)
+
+
+def _levenshtein_blocks(a: np.ndarray, b: np.ndarray, backend: str = "auto", block_rows: int | None = None):
+    """Yield (first row, int32 distances) for blocks of `block_rows` rows of `a` against all of `b`."""
     if backend == "auto":
         backend = "rapidfuzz" if _rf_process is not None else "numpy"
     if backend == "rapidfuzz":
         if _rf_process is None:
             raise ImportError("rapidfuzz is not installed")
-        return np.asarray(_levenshtein_rapidfuzz(a, b), dtype=np.int32)
-    if backend == "numpy":
-        return _levenshtein_numpy(a, b)
-    raise ValueError(f"unknown Levenshtein backend {backend!r}")
+        yield from _levenshtein_rapidfuzz(a, b, block_rows)
+    elif backend == "numpy":
+        step = block_rows or max(1, len(a))
+        for r in range(0, len(a), step):
+            yield r, _levenshtein_numpy(a[r:r + step], b)
+    else:
+        raise ValueError(f"unknown Levenshtein backend {backend!r}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -409,8 +421,7 @@ def _audio_table(
     n = len(index.flat)
     best_key = np.empty((len(unique), len(index.starts)), dtype=np.int64)
     ramp = np.arange(n, dtype=np.int32)
-    for r in _row_blocks(len(unique), n):
-        d = levenshtein_matrix(unique[r:r + _row_blocks(len(unique), n).step], db_taps)
+    for r, d in _levenshtein_blocks(unique, db_taps, block_rows=_row_blocks(len(unique), n).step):
         # distance-major key: its minimum is the smallest distance at its first position
         d *= np.int32(n)
         d += ramp
@@ -431,10 +442,12 @@ def _unit_queries(text: np.ndarray) -> np.ndarray:
 
 def _screen_text(q32: np.ndarray, flat_text: np.ndarray, rows: np.ndarray, index: _PositionIndex):
     """float32 similarities (S, N) in code-sorted order and the (step, column) pairs near each code's best."""
-    sims = np.empty((len(q32), len(rows)), dtype=np.float32)
-    blocks = _row_blocks(len(q32), flat_text.shape[0])
-    for r in blocks:
-        sims[r:r + blocks.step] = np.take(q32[r:r + blocks.step] @ flat_text.T, rows, axis=1)
+    full = np.empty((len(q32), flat_text.shape[0]), dtype=np.float32)
+    chunk = _TEXT_ROWS_PER_MATMUL
+    for a in range(0, flat_text.shape[0], chunk):  # database blocks: the text is read once
+        np.matmul(q32, flat_text[a:a + chunk].T, out=full[:, a:a + chunk])
+    sims = np.take(full, rows, axis=1)
+    del full
     floor = np.maximum.reduceat(sims, index.starts, axis=1) - np.float32(_TEXT_SCREEN_TOL)
     return np.nonzero(sims >= np.repeat(floor, index.counts, axis=1))
 
@@ -661,9 +674,11 @@ def search(
     options = SearchOptions() if options is None else options
     usable = _usable_windows(db, options.window_mask)
     q, k = _step_grid(query.n_codes, options.step_codes)
+    text_on = options.mode != "random" and _text_enabled(db, query, options)
+    if len(q) == 0:  # under 8/60 s of speech: nothing to emit
+        return _Output.empty(0).result(db, options, q)
     if options.mode == "random":
         return _random_search(db, usable, q, k, options, query.n_codes)
-    text_on = _text_enabled(db, query, options)
     index = _position_index(db, usable, options.step_codes)
     available = np.zeros(db.n_codes, dtype=bool)
     available[index.present] = True
@@ -693,6 +708,8 @@ def search(
 
 def _hold(values: np.ndarray, hold: np.ndarray) -> np.ndarray:
     """Repeat the previous value along axis 1 wherever `hold` is True (runs of equal values)."""
+    if hold.shape[1] == 0:
+        return values
     hold = hold.copy()
     hold[:, 0] = False
     idx = np.where(hold, 0, np.arange(hold.shape[1]))

@@ -211,11 +211,53 @@ TEXT_CONTEXT = TableSpec("text_context", 1, "Per gesture unit: the words of unit
     ("take_commit_id", pa.string(), "takes.commit_id of the words encoded"),
 ), layout="derived")
 
+GENERATIONS = TableSpec("generations", 1, "Every search run: query, parameters, encoders, emitted codes and their sources.", (
+    ("generation_id", pa.string(), "hash of query audio, words, parameters and encoders"),
+    ("created_at", _ts, "when"),
+    ("query_audio_path", pa.string(), "query WAV as given"),
+    ("query_audio_sha256", pa.string(), "sha256 of the query audio"),
+    ("query_textgrid_sha256", pa.string(), "sha256 of the query TextGrid, null without text"),
+    ("query_duration_s", pa.float64(), "query audio length"),
+    ("split", pa.string(), "database split searched"),
+    ("mode", pa.string(), "full, audio_only, text_only, no_phase or random"),
+    ("params_json", pa.string(), "search options (masks, substitutions, seed, weights)"),
+    ("gesture_encoder_id", pa.string(), "VQ-VAE of codes, signatures and decoding"),
+    ("phase_encoder_id", pa.string(), "phase PAE"),
+    ("audio_encoder_id", pa.string(), "audio units"),
+    ("text_encoder_id", pa.string(), "text encoder, null without text"),
+    ("database_windows", pa.int32(), "usable database windows"),
+    ("codes", pa.list_(pa.int16()), "emitted codes, after substitution"),
+    ("source_take_ids", pa.list_(pa.string()), "database take of each emitted code"),
+    ("source_code_index", pa.list_(pa.int32()), "code index in that take of each emitted code"),
+    ("step_choice", pa.list_(pa.string()), "audio, text, first or random per step"),
+    ("output_bvh", pa.string(), "BVH written, null when none"),
+    ("n_frames", pa.int32(), "frames at 60 fps in the output"),
+    ("search_seconds", pa.float64(), "search time"),
+), layout="global")
+
+EVALUATIONS = TableSpec("evaluations", 1, "Objective metrics (QPGesture Table 3) per method and evaluation run.", (
+    ("evaluation_id", pa.string(), "evaluation run"),
+    ("created_at", _ts, "when"),
+    ("split", pa.string(), "split of the query takes"),
+    ("speaker_id", pa.int32(), "speaker of the queries and the database (metrics never pool speakers)"),
+    ("method", pa.string(), "ground_truth, qpgesture, random, audio_only, text_only, no_phase"),
+    ("n_sequences", pa.int32(), "query takes"),
+    ("gesture_encoder_id", pa.string(), "VQ-VAE"),
+    ("jerk_mean", pa.float64(), "cm/s^3"), ("jerk_std", pa.float64(), "over sequences"),
+    ("acceleration_mean", pa.float64(), "cm/s^2"), ("acceleration_std", pa.float64(), "over sequences"),
+    ("global_cca", pa.float64(), "CCA of all frames against ground truth"),
+    ("cca_mean", pa.float64(), "per-sequence CCA"), ("cca_std", pa.float64(), "over sequences"),
+    ("diversity", pa.float64(), "mean L2 between sequences, raw space"),
+    ("beat_align", pa.float64(), "beat-align score"),
+    ("hellinger", pa.float64(), "Hellinger distance of velocity histograms to ground truth"),
+), partition=None, layout="global")
+
 DERIVED_TABLES = ("gesture_codes", "phase", "audio_units", "text_context")
 
 TABLES: dict[str, TableSpec] = {t.name: t for t in
                                 (TAKES, SPLITS, SKELETONS, POSES, AUDIO, WORDS, ANNOTATIONS, INGEST_ERRORS,
-                                 ENCODERS, GESTURE_CODES, CODE_SIGNATURES, PHASE, AUDIO_UNITS, TEXT_CONTEXT)}
+                                 ENCODERS, GESTURE_CODES, CODE_SIGNATURES, PHASE, AUDIO_UNITS, TEXT_CONTEXT,
+                                 GENERATIONS, EVALUATIONS)}
 
 
 def table_spec(name: str) -> TableSpec:

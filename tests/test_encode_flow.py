@@ -16,8 +16,7 @@ from warehouse.catalog import query
 from warehouse.models import find_encoder, list_encoders
 from warehouse.store import Warehouse
 
-TAKES = (DemoTake("2_scott_0_9_9", 2, 20.0, 1), DemoTake("2_scott_0_10_10", 2, 20.0, 2),
-         DemoTake("2_scott_0_1_1", 2, 9.0, 3), DemoTake("10_kieks_0_9_9", 10, 12.0, 4))
+from conftest import ENCODED_TAKES as TAKES
 
 
 def _q(wh, sql):
@@ -25,13 +24,8 @@ def _q(wh, sql):
 
 
 @pytest.fixture(scope="module")
-def encoded(tmp_path_factory, prefect_harness):
-    root = tmp_path_factory.mktemp("enc")
-    write_demo_corpus(root / "src", TAKES)
-    assert run_ingest(root / "src", root / "wh", workers=2, quiet=True).count("ok") == len(TAKES)
-    ids = run_train(root / "wh", profile="small", steps=30, quiet=True)
-    summary = run_encode(root / "wh", workers=2, quiet=True)
-    return root, Warehouse(root / "wh"), ids, summary
+def encoded(encoded_warehouse):
+    return encoded_warehouse
 
 
 def test_every_encoder_is_registered_with_its_data(encoded):

@@ -1,0 +1,141 @@
+"""Motion-matching search speed: a 24 s query against one BEAT speaker's worth of database.
+
+The database is synthetic (pipeline.search.synthetic_database) with 2,250 windows of 4 s, about
+one BEAT speaker (2,250 x 30 = 67,500 code positions, 58,500 of them searchable). Times the
+vectorised `search` (best of several runs), the slow reference (tests/search_reference.py) in
+the same run, and the search as the database grows 1x, 4x, 16x. The reference takes seconds per
+step at this size, so unless --reference-budget allows the whole query it runs the first few
+steps only and is extrapolated linearly in steps (said so in the output); its codes are checked
+against the fast search's first steps. Last line: one JSON object.
+
+    .venv/bin/python bench/search.py [--repeats 7] [--scales 1 4 16] [--reference-budget 60]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the reference lives with the tests
+
+from pipeline import search as S  # noqa: E402
+from search_reference import reference_search  # noqa: E402
+
+BEAT_SPEAKER_WINDOWS = 2250
+QUERY_SECONDS = 24.0
+
+
+def _timed(fn, repeats: int) -> tuple[list[float], object]:
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return times, out
+
+
+def _reference(db: S.MatchingDatabase, query: S.SearchQuery, fast: S.SearchResult, n_steps: int,
+               budget_s: float) -> dict:
+    """Reference time for the whole query, measured or extrapolated from its first steps."""
+    def run(steps: int) -> tuple[float, S.SearchResult]:
+        n = min(query.n_codes, steps * S.SearchOptions().step_codes)
+        part = replace(query, n_codes=n, text=None if query.text is None else query.text[:n])
+        t0 = time.perf_counter()
+        out = reference_search(db, part)
+        return time.perf_counter() - t0, out
+
+    one, out = run(1)
+    steps_run = 1
+    if one * n_steps <= budget_s:
+        seconds, out = run(n_steps)
+        steps_run = n_steps
+    else:  # a few more steps so the per-step estimate is not just the first, cheapest step
+        steps_run = max(1, min(n_steps, int(budget_s / 6 / one)))
+        if steps_run > 1:
+            one, out = run(steps_run)
+        seconds = one * n_steps / steps_run
+    n = len(out.codes)
+    agree = bool(np.array_equal(out.codes, fast.codes[:n]) and np.array_equal(out.window, fast.window[:n])
+                 and np.array_equal(out.position, fast.position[:n]))
+    return {"seconds": seconds, "steps_run": steps_run, "extrapolated": steps_run < n_steps,
+            "agrees": agree}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--scales", type=int, nargs="*", default=[1, 4, 16])
+    parser.add_argument("--reference-budget", type=float, default=60.0,
+                        help="seconds the reference may take before it is run on a few steps and extrapolated")
+    args = parser.parse_args()
+
+    load_before = os.getloadavg()
+    t0 = time.perf_counter()
+    db = S.synthetic_database(BEAT_SPEAKER_WINDOWS, seed=0)
+    query = S.synthetic_query(QUERY_SECONDS, seed=1)
+    build_s = time.perf_counter() - t0
+    n_steps = len(range(0, query.n_codes, 4))
+    print(f"database: {db.n_windows} windows ({db.n_windows * 30} code positions, "
+          f"{db.n_windows * 26} searchable), {db.n_codes} codes; built in {build_s:.1f} s")
+    print(f"query: {QUERY_SECONDS:.0f} s, {query.n_codes} codes, {n_steps} steps; "
+          f"Levenshtein backend: {'rapidfuzz' if S._rf_process is not None else 'numpy'}; "
+          f"load average {load_before[0]:.2f} on {os.cpu_count()} CPUs")
+
+    cold_t, _ = _timed(lambda: S.search(db, query), 1)  # includes the cached database taps
+    times, fast = _timed(lambda: S.search(db, query), args.repeats)
+    best, median = min(times), statistics.median(times)
+    print(f"search (24 s query): best {best * 1000:.1f} ms, median {median * 1000:.1f} ms, "
+          f"worst {max(times) * 1000:.1f} ms over {args.repeats} runs; first call {cold_t[0] * 1000:.1f} ms; "
+          f"{'meets' if best < 0.25 else 'misses'} the 0.25 s goal")
+    modes = {}
+    for mode in ("audio_only", "no_phase", "random"):
+        t, _ = _timed(lambda: S.search(db, query, S.SearchOptions(mode=mode)), max(3, args.repeats // 2))
+        modes[mode] = min(t)
+    print("other modes (best): " + ", ".join(f"{m} {t * 1000:.1f} ms" for m, t in modes.items()))
+
+    ref = _reference(db, query, fast, n_steps, args.reference_budget)
+    how = (f"extrapolated from its first {ref['steps_run']} of {n_steps} steps" if ref["extrapolated"]
+           else "whole query")
+    print(f"reference: {ref['seconds']:.1f} s ({how}); {ref['seconds'] / best:.0f}x the fast search; "
+          f"{'same' if ref['agrees'] else 'DIFFERENT'} codes and positions on the steps it ran")
+
+    scaling = {}
+    for scale in args.scales:
+        big = db if scale == 1 else S.synthetic_database(BEAT_SPEAKER_WINDOWS * scale, seed=scale)
+        S.search(big, query)  # taps cache
+        t, _ = _timed(lambda: S.search(big, query), max(2, args.repeats // 2) if scale > 1 else args.repeats)
+        scaling[f"{scale}x"] = min(t)
+        base = scaling.get("1x", min(t))
+        print(f"scale {scale:>2}x: {big.n_windows} windows, best {min(t) * 1000:.1f} ms "
+              f"({min(t) / base:.1f}x the 1x time for {scale}x the data)")
+        del big
+    load_after = os.getloadavg()
+    print(f"load average after: {load_after[0]:.2f} (timings on a shared machine are noisy)")
+
+    print(json.dumps({
+        "query_24s_seconds": round(best, 4),
+        "query_24s_median_seconds": round(median, 4),
+        "query_24s_first_call_seconds": round(cold_t[0], 4),
+        "reference_seconds": round(ref["seconds"], 2),
+        "reference_ratio": round(ref["seconds"] / best, 1),
+        "reference_extrapolated": ref["extrapolated"],
+        "reference_steps_run": ref["steps_run"],
+        "reference_agrees": ref["agrees"],
+        "scaling_seconds": {k: round(v, 4) for k, v in scaling.items()},
+        "mode_seconds": {k: round(v, 4) for k, v in modes.items()},
+        "db_windows": db.n_windows, "query_codes": query.n_codes, "steps": n_steps,
+        "levenshtein_backend": "rapidfuzz" if S._rf_process is not None else "numpy",
+        "load_average": [round(load_before[0], 2), round(load_after[0], 2)],
+        "cpus": os.cpu_count(),
+    }))
+
+
+if __name__ == "__main__":
+    main()
