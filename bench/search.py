@@ -69,6 +69,7 @@ def _reference(db: S.MatchingDatabase, query: S.SearchQuery, fast: S.SearchResul
 
 
 def main() -> None:
+    """Run the benchmark and print its lines and the JSON summary."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--scales", type=int, nargs="*", default=[1, 4, 16])

@@ -321,22 +321,23 @@ def _levenshtein_numpy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     # Row-by-row DP over all (a, b) pairs at once; prev[j] = distance(a[:i], b[:j]).
     la, lb = a.shape[1], b.shape[1]
     shape = (a.shape[0], b.shape[0])
-    prev = [np.full(shape, j, dtype=np.int32) for j in range(lb + 1)]
+    dtype = np.int16 if max(la, lb) < 2 ** 15 else np.int32
+    prev = [np.full(shape, j, dtype=dtype) for j in range(lb + 1)]
     for i in range(1, la + 1):
-        cur = [np.full(shape, i, dtype=np.int32)]
+        cur = [np.full(shape, i, dtype=dtype)]
         for j in range(1, lb + 1):
-            sub = prev[j - 1] + (a[:, None, i - 1] != b[None, :, j - 1])
+            sub = prev[j - 1] + (a[:, None, i - 1] != b[None, :, j - 1]).astype(dtype)
             cur.append(np.minimum(np.minimum(prev[j], cur[j - 1]) + 1, sub))
         prev = cur
-    return prev[lb]
+    return prev[lb].astype(np.int32)
 
 
 def levenshtein_matrix(a: np.ndarray, b: np.ndarray, backend: str = "auto") -> np.ndarray:
     """(len(a), len(b)) int32 edit distances between symbol rows; backend 'auto'|'rapidfuzz'|'numpy'."""
     a = np.atleast_2d(np.asarray(a, dtype=np.int64))
     b = np.atleast_2d(np.asarray(b, dtype=np.int64))
-    if a.shape[1] == 0 or b.shape[1] == 0:
-        return np.maximum(a.shape[1], b.shape[1]) * np.ones((len(a), len(b)), dtype=np.int32)
+    if a.size == 0 or b.size == 0:  # no rows, or rows of empty strings
+        return np.full((len(a), len(b)), max(a.shape[1], b.shape[1]), dtype=np.int32)
     return np.concatenate([d for _, d in _levenshtein_blocks(a, b, backend)], axis=0)
 
 
@@ -349,7 +350,8 @@ def _levenshtein_blocks(a: np.ndarray, b: np.ndarray, backend: str = "auto", blo
             raise ImportError("rapidfuzz is not installed")
         yield from _levenshtein_rapidfuzz(a, b, block_rows)
     elif backend == "numpy":
-        step = block_rows or max(1, len(a))
+        # the DP keeps (len(b_row) + 1) arrays of a block's shape alive: keep blocks ~1M pairs
+        step = max(1, min(block_rows or len(a), (1 << 20) // max(1, len(b))))
         for r in range(0, len(a), step):
             yield r, _levenshtein_numpy(a[r:r + step], b)
     else:
@@ -420,12 +422,14 @@ def _audio_table(
     db_taps = database_taps(db, step_codes)[index.flat]
     n = len(index.flat)
     best_key = np.empty((len(unique), len(index.starts)), dtype=np.int64)
-    ramp = np.arange(n, dtype=np.int32)
+    # int32 keys (4x less memory traffic) unless (N_TAPS + 1) * n could overflow them
+    key_type = np.int32 if (N_TAPS + 1) * n < 2 ** 31 else np.int64
+    ramp = np.arange(n, dtype=key_type)
     for r, d in _levenshtein_blocks(unique, db_taps, block_rows=_row_blocks(len(unique), n).step):
         # distance-major key: its minimum is the smallest distance at its first position
-        d *= np.int32(n)
-        d += ramp
-        best_key[r:r + len(d)] = np.minimum.reduceat(d, index.starts, axis=1)
+        key = d.astype(key_type, copy=False) * key_type(n)
+        key += ramp
+        best_key[r:r + len(d)] = np.minimum.reduceat(key, index.starts, axis=1)
     return _table(best_key // n, best_key % n, inverse.ravel(), index, db.n_codes)
 
 

@@ -15,11 +15,13 @@ FIELDS = ("codes", "window", "position", "step_choice", "audio_candidates", "tex
 
 
 def assert_same(a: S.SearchResult, b: S.SearchResult) -> None:
+    """Every output and per-step field is identical."""
     for name in FIELDS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
 def both(db: MatchingDatabase, query: SearchQuery, options: SearchOptions | None = None) -> S.SearchResult:
+    """Fast search, checked identical to the reference."""
     fast = S.search(db, query, options)
     assert_same(fast, reference_search(db, query, options))
     return fast
@@ -27,11 +29,13 @@ def both(db: MatchingDatabase, query: SearchQuery, options: SearchOptions | None
 
 @pytest.fixture(scope="module")
 def db() -> MatchingDatabase:
+    """14 windows, 48 codes."""
     return S.synthetic_database(14, n_codes=48, seed=1)
 
 
 @pytest.fixture(scope="module")
 def query() -> SearchQuery:
+    """9 s of speech with text: 67 codes, 17 steps."""
     return S.synthetic_query(9.0, seed=2)
 
 
@@ -307,6 +311,12 @@ def test_levenshtein_hand_cases(a, b, d):
     assert S.levenshtein_matrix(sa, sb, backend="numpy")[0, 0] == d
     if S._rf_process is not None:
         assert S.levenshtein_matrix(sa, sb, backend="rapidfuzz")[0, 0] == d
+
+
+def test_search_without_rapidfuzz_gives_the_same_result(db, query, monkeypatch):
+    with_rapidfuzz = S.search(db, query)
+    monkeypatch.setattr(S, "_rf_process", None)
+    assert_same(S.search(db, query), with_rapidfuzz)
 
 
 def test_levenshtein_backends_agree_with_reference():

@@ -81,8 +81,7 @@ def test_empty_tables_have_typed_views(tmp_path):
     con = connect(wh)
     for name, spec in TABLES.items():
         cols = [d[0] for d in con.sql(f"SELECT * FROM {name} LIMIT 0").description]
-        assert cols[: len(spec.columns)] == spec.column_names
-        assert ("speaker_id" in cols) == (spec.partition == "speaker_id")
+        assert cols == spec.column_names + ([spec.partition] if spec.partition else [])
     assert con.sql("SELECT count(*) FROM annotations").fetchall() == [(0,)]
     assert con.sql("SELECT typeof(rotmat) FROM poses LIMIT 0").description[0][0] == "typeof(rotmat)"
     versions = dict(con.sql("SELECT table_name, version FROM schema_versions").fetchall())
