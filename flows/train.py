@@ -32,57 +32,54 @@ def _say(quiet: bool, msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
+def _train_motion_model(warehouse: str, kind: str, profile: str, split: str, speakers: list[int] | None,
+                        steps: int | None, seed: int):
+    """Train the VQ-VAE or the PAE on a split's poses and store it; returns (warehouse, record, trained, seconds)."""
+    from pipeline import gesture_vqvae, phase
+
+    module, config_cls, train_fn = {
+        "gesture_vqvae": (gesture_vqvae, gesture_vqvae.VQVAEConfig, gesture_vqvae.train_vqvae),
+        "phase_pae": (phase, phase.PAEConfig, phase.train_pae)}[kind]
+    _threads()
+    wh = Warehouse(warehouse)
+    data = training_poses(wh, split, speakers)
+    config = config_cls.paper() if profile == "paper" else config_cls.small()
+    config = replace(config, seed=seed, **({"steps": steps} if steps else {}))
+    t0 = time.perf_counter()
+    trained = train_fn(data.segments, config)
+    seconds = time.perf_counter() - t0
+    state = module.state_for_checkpoint(trained)
+    metrics = {**trained.metrics, "train_seconds": round(seconds, 2), "first_loss": _first(trained.history),
+               "last_loss": _last(trained.history)}
+    record = EncoderRecord(encoder_id_for(kind, state, data.fingerprint), kind, profile, config.to_dict(),
+                           n_codes=getattr(config, "n_codes", None), train_fingerprint=data.fingerprint,
+                           train_speakers=data.speakers, train_split=split, train_takes=len(data.takes),
+                           train_frames=data.n_frames, metrics=_plain(metrics))
+    save_encoder(wh, record, state)
+    return wh, record, trained, seconds
+
+
 @task(name="train-gesture-vqvae", cache_policy=NO_CACHE)
 def train_gesture(warehouse: str, profile: str, split: str, speakers: list[int] | None, steps: int | None,
                   seed: int, quiet: bool) -> str:
     """Train the gesture VQ-VAE, store it and its code signatures."""
-    from pipeline import gesture_vqvae as gv
+    from pipeline.gesture_vqvae import code_signatures
 
-    _threads()
-    wh = Warehouse(warehouse)
-    data = training_poses(wh, split, speakers)
-    config = gv.VQVAEConfig.paper() if profile == "paper" else gv.VQVAEConfig.small()
-    config = replace(config, seed=seed, **({"steps": steps} if steps else {}))
-    t0 = time.perf_counter()
-    trained = gv.train_vqvae(data.segments, config)
-    seconds = time.perf_counter() - t0
-    state = gv.state_for_checkpoint(trained)
-    encoder_id = encoder_id_for("gesture_vqvae", state, data.fingerprint)
-    metrics = {**{k: v for k, v in trained.metrics.items()}, "train_seconds": round(seconds, 2),
-               "first_loss": _first(trained.history), "last_loss": _last(trained.history)}
-    record = EncoderRecord(encoder_id, "gesture_vqvae", profile, config.to_dict(), n_codes=config.n_codes,
-                           train_fingerprint=data.fingerprint, train_speakers=data.speakers, train_split=split,
-                           train_takes=len(data.takes), train_frames=data.n_frames, metrics=_plain(metrics))
-    save_encoder(wh, record, state)
-    wh.write_global("code_signatures", encoder_id, code_signature_table(encoder_id, gv.code_signatures(trained)))
-    _say(quiet, f"train: gesture VQ-VAE {encoder_id} ({profile}, {data.n_frames} frames, {seconds:.1f} s)")
-    return encoder_id
+    wh, record, trained, seconds = _train_motion_model(warehouse, "gesture_vqvae", profile, split, speakers,
+                                                       steps, seed)
+    wh.write_global("code_signatures", record.encoder_id,
+                    code_signature_table(record.encoder_id, code_signatures(trained)))
+    _say(quiet, f"train: gesture VQ-VAE {record.encoder_id} ({profile}, {record.train_frames} frames, {seconds:.1f} s)")
+    return record.encoder_id
 
 
 @task(name="train-phase-pae", cache_policy=NO_CACHE)
 def train_phase(warehouse: str, profile: str, split: str, speakers: list[int] | None, steps: int | None,
                 seed: int, quiet: bool) -> str:
     """Train the DeepPhase periodic autoencoder and store it."""
-    from pipeline import phase as ph
-
-    _threads()
-    wh = Warehouse(warehouse)
-    data = training_poses(wh, split, speakers)
-    config = ph.PAEConfig.paper() if profile == "paper" else ph.PAEConfig.small()
-    config = replace(config, seed=seed, **({"steps": steps} if steps else {}))
-    t0 = time.perf_counter()
-    trained = ph.train_pae(data.segments, config)
-    seconds = time.perf_counter() - t0
-    state = ph.state_for_checkpoint(trained)
-    encoder_id = encoder_id_for("phase_pae", state, data.fingerprint)
-    metrics = {**trained.metrics, "train_seconds": round(seconds, 2), "first_loss": _first(trained.history),
-               "last_loss": _last(trained.history)}
-    record = EncoderRecord(encoder_id, "phase_pae", profile, config.to_dict(), train_fingerprint=data.fingerprint,
-                           train_speakers=data.speakers, train_split=split, train_takes=len(data.takes),
-                           train_frames=data.n_frames, metrics=_plain(metrics))
-    save_encoder(wh, record, state)
-    _say(quiet, f"train: phase PAE {encoder_id} ({profile}, {data.n_frames} frames, {seconds:.1f} s)")
-    return encoder_id
+    _, record, _, seconds = _train_motion_model(warehouse, "phase_pae", profile, split, speakers, steps, seed)
+    _say(quiet, f"train: phase PAE {record.encoder_id} ({profile}, {record.train_frames} frames, {seconds:.1f} s)")
+    return record.encoder_id
 
 
 @task(name="fit-audio-units", cache_policy=NO_CACHE)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.audio import load_audio
+from pipeline.take import Skeleton
 from warehouse.catalog import connect
 from warehouse.store import Warehouse
 
@@ -147,22 +148,7 @@ def take_words(wh: Warehouse, take_ids: list[str]) -> dict[str, tuple[np.ndarray
     return out
 
 
-@dataclass
-class StoredSkeleton:
-    """A speaker's full hierarchy from `skeletons`, enough to write a BVH or run forward kinematics."""
-
-    skeleton_id: str
-    names: list[str]
-    parents: np.ndarray
-    offsets: np.ndarray
-    channels: list[tuple[str, ...]]
-    end_site_parents: np.ndarray
-    end_site_offsets: np.ndarray
-    reference_row: np.ndarray
-    frame_time: float
-
-
-def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = None) -> StoredSkeleton:
+def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = None) -> Skeleton:
     """The skeleton most of a speaker's takes use (or the one named)."""
     with _con(wh) as con:
         if skeleton_id is None:
@@ -176,7 +162,7 @@ def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = N
     if not rows:
         raise ValueError(f"skeleton {skeleton_id} not found in {wh.root}")
     ends = [(r["joint_index"], r["end_site_offset"]) for r in rows if r["end_site_offset"] is not None]
-    return StoredSkeleton(
+    return Skeleton(
         skeleton_id=skeleton_id, names=[r["joint"] for r in rows],
         parents=np.array([r["parent_index"] for r in rows], np.int32),
         offsets=np.array([r["offset"] for r in rows], np.float64),
