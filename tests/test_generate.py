@@ -115,3 +115,21 @@ def test_evaluate_writes_table3_rows(held_out, capsys):
     assert sorted(r["method"] for r in stored) == sorted(["ground_truth", *METHODS])
     assert {r["speaker_id"] for r in stored} == {2} and {r["n_sequences"] for r in stored} == {1}
     assert "Global CCA" in capsys.readouterr().out
+
+
+def test_fast_search_equals_the_reference_on_the_demo_database(held_out):
+    from flows.generate import QueryEncoders, query_from_speech
+    from pipeline.audio import load_audio
+    from pipeline.search import SearchOptions, search
+    from pipeline.textgrid import read_textgrid, word_intervals
+    from search_reference import reference_search
+
+    wh, _, take = held_out
+    loaded = load_matching_database(wh, [2], "train", choose_encoders(wh))
+    models = QueryEncoders.for_database(wh, loaded.encoders)
+    words = word_intervals(read_textgrid(take.with_suffix(".TextGrid")))
+    q = query_from_speech(models, load_audio(take.with_suffix(".wav")).samples, words)
+    for mode in ("full", "audio_only", "no_phase"):
+        fast, ref = search(loaded.db, q, SearchOptions(mode=mode)), reference_search(loaded.db, q, SearchOptions(mode=mode))
+        assert fast.codes.tolist() == ref.codes.tolist(), mode
+        assert fast.window.tolist() == ref.window.tolist() and fast.position.tolist() == ref.position.tolist()
