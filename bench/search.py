@@ -111,7 +111,7 @@ def main() -> None:
     for scale in args.scales:
         big = db if scale == 1 else S.synthetic_database(BEAT_SPEAKER_WINDOWS * scale, seed=scale)
         S.search(big, query)  # taps cache
-        t, _ = _timed(lambda: S.search(big, query), max(2, args.repeats // 2) if scale > 1 else args.repeats)
+        t, _ = _timed(lambda big=big: S.search(big, query), max(2, args.repeats // 2) if scale > 1 else args.repeats)
         scaling[f"{scale}x"] = min(t)
         base = scaling.get("1x", min(t))
         print(f"scale {scale:>2}x: {big.n_windows} windows, best {min(t) * 1000:.1f} ms "

@@ -22,6 +22,10 @@ def _add_ingest_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="print only errors")
 
 
+def _add_kind_option(p: argparse.ArgumentParser, help_text: str) -> None:
+    p.add_argument("--kind", action="append", choices=["gesture", "phase", "audio", "text"], help=help_text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     parser = argparse.ArgumentParser(
@@ -47,10 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--retry-failed", action="store_true",
                    help="also retry takes that failed before with the same sources")
 
-    p = sub.add_parser("demo", help="generate the built-in demo corpus and ingest it",
+    p = sub.add_parser("demo", help="the whole pipeline on the built-in demo corpus",
                        description="Write a small BEAT-format corpus (speakers 2 and 10, about a minute per take, "
-                                   "motion that follows the audio), ingest it, train the small encoder profiles "
-                                   "and encode every take.")
+                                   "motion that follows the audio), ingest it, train the small encoder profiles, "
+                                   "encode every take, generate gestures for the held-out take 2_scott_0_1_1 "
+                                   "(WAREHOUSE/demo_generation.bvh) and print the test-split evaluation table.")
     _add_ingest_options(p)
     p.add_argument("--corpus", type=Path, help="where to write the corpus (default: WAREHOUSE/demo_corpus)")
     p.add_argument("--ingest-only", action="store_true", help="stop after ingest (no encoder training)")
@@ -61,8 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "register the sentence-embedding text encoder. Each gets an `encoders` row "
                                    "(encoder_id = content hash) and a checkpoint under WAREHOUSE/models/.")
     p.add_argument("--warehouse", required=True, type=Path, help="warehouse folder")
-    p.add_argument("--kind", action="append", choices=["gesture", "phase", "audio", "text"],
-                   help="encoder to train; repeat for several (default: all four)")
+    _add_kind_option(p, "encoder to train; repeat for several (default: all four)")
     p.add_argument("--profile", choices=["small", "paper"], default="small",
                    help="small: CPU-sized models for the demo and tests (default); paper: QPGesture's sizes")
     p.add_argument("--split", default="train", help="split to train on (default: train)")
@@ -80,8 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Write gesture_codes, phase, audio_units and text_context for every committed take "
                                    "that lacks rows from the chosen encoder (newest of each kind unless --encoder).")
     p.add_argument("--warehouse", required=True, type=Path, help="warehouse folder")
-    p.add_argument("--kind", action="append", choices=["gesture", "phase", "audio", "text"],
-                   help="which encoders to run; repeat for several (default: all four)")
+    _add_kind_option(p, "which encoders to run; repeat for several (default: all four)")
     p.add_argument("--encoder", action="append", help="use this encoder_id for its kind (repeatable)")
     p.add_argument("--speakers", type=_speakers, help="only these speaker ids")
     p.add_argument("--workers", type=int, default=0, help="takes encoded at once (default: CPU count)")
@@ -184,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script."""
     args = build_parser().parse_args(argv)
     from warehouse.store import WarehouseBusy
-    if not getattr(args, "verbose", False):
-        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+    # Prefect's per-task INFO lines would drown the progress lines; PREFECT_LOGGING_LEVEL=INFO brings them back.
+    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
     try:
         if args.command == "ingest":
             from flows.ingest import run_ingest

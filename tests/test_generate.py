@@ -6,7 +6,6 @@ import pytest
 
 from flows.generate import generate
 from pipeline.bvh import read_bvh
-from pipeline.upper_body import UPPER_BODY_JOINTS
 from warehouse.catalog import query
 from warehouse.search_db import choose_encoders, load_matching_database
 

@@ -10,7 +10,6 @@ import pytest
 from flows.ingest import run_ingest
 from pipeline.bvh import read_bvh
 from pipeline.demo_corpus import DemoTake, write_demo_corpus
-from pipeline.resample import resample_motion
 from pipeline.upper_body import UPPER_BODY_JOINTS, upper_body_rotmat
 from warehouse.catalog import connect, query
 from warehouse.store import Warehouse

@@ -1,11 +1,9 @@
 """Warehouse commits, vacuum, locking and the DuckDB catalog, on hand-made tables."""
-import os
 import shutil
 import subprocess
 import sys
 from datetime import datetime, timezone
 
-import duckdb
 import pyarrow as pa
 import pytest
 

@@ -157,7 +157,8 @@ def query(warehouse: Warehouse, sql: str) -> pa.Table:
     """Run one SQL statement against the catalog and return its result as Arrow."""
     con = connect(warehouse)
     try:
-        return con.sql(sql).to_arrow_table() if sql.strip() else pa.table({})
+        rel = con.sql(sql) if sql.strip() else None
+        return rel.to_arrow_table() if rel is not None else pa.table({})  # statements without rows give None
     finally:
         con.close()
 
