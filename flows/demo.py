@@ -39,7 +39,8 @@ def demo_takes(takes: int | None = None, seconds: float | None = None) -> tuple[
     return chosen
 
 
-def run_demo(warehouse: str | Path, corpus: str | Path | None = None, workers: int = 0, quiet: bool = False,
+def run_demo(warehouse: str | Path, corpus: str | Path | None = None, workers: int = 0, runner: str = "threads",
+             quiet: bool = False,
              train: bool = True, steps: int | None = None, takes: int | None = None,
              seconds: float | None = None) -> DemoResult:
     """Generate the demo corpus (default `<warehouse>/demo_corpus`), ingest it, train and encode.
@@ -53,14 +54,14 @@ def run_demo(warehouse: str | Path, corpus: str | Path | None = None, workers: i
     if not quiet:
         print(f"demo: wrote {len(written)} BEAT-format takes to {corpus} in {time.perf_counter() - t0:.1f} s",
               file=sys.stderr, flush=True)
-    ingest = run_ingest(corpus, warehouse, workers=workers, quiet=quiet)
+    ingest = run_ingest(corpus, warehouse, workers=workers, runner=runner, quiet=quiet)
     if not train:
         return DemoResult(ingest, {}, None)
     from flows.encode import run_encode
     from flows.train import run_train
 
     encoders = run_train(warehouse, profile="small", steps=steps, quiet=quiet)
-    encoded = run_encode(warehouse, workers=workers, quiet=quiet)
+    encoded = run_encode(warehouse, workers=workers, runner=runner, quiet=quiet)
     # End to end: gestures for a held-out take's speech, then Table 3 on the test split.
     from flows.evaluate import run_evaluate
     from flows.generate import GenerateRequest, generate

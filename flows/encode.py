@@ -5,6 +5,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
@@ -12,10 +13,13 @@ from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 import flows.settings  # noqa: F401  (environment first)
+from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner
 from pipeline.encoders.registry import check_kind_names, encoder_kind, groups
 from warehouse.features import TakeInfo, encoder_input, list_takes
+from warehouse.maintenance import compact
 from warehouse.models import LoadedEncoder, find_encoder, load_encoder
 from warehouse.rows import derived_table
+from warehouse.runs import record_run
 from warehouse.store import Warehouse
 
 
@@ -64,10 +68,9 @@ class EncodeSummary:
 @task(name="encode-take", task_run_name="encode-{enc.kind.group}-{take.take_id}", cache_policy=NO_CACHE,
       retries=1, retry_delay_seconds=0.5, retry_condition_fn=lambda t, r, s: isinstance(
           s.result(raise_on_failure=False), OSError))
-def encode_take(warehouse: str, enc: LoadedEncoder, take: TakeInfo) -> EncodeOutcome:
+def encode_take(wh: Warehouse, enc: LoadedEncoder, take: TakeInfo) -> EncodeOutcome:
     """Encode one take with one encoder and store the rows, unless they are already stored."""
     t0 = time.perf_counter()
-    wh = Warehouse(warehouse)
     eid, group = enc.encoder_id, enc.kind.group
     if wh.has_derived(enc.kind.tables, take.take_id, eid, take.commit_id):
         return EncodeOutcome(group, eid, take.take_id, "skipped", seconds=time.perf_counter() - t0)
@@ -80,9 +83,12 @@ def encode_take(warehouse: str, enc: LoadedEncoder, take: TakeInfo) -> EncodeOut
 @flow(name="encode", log_prints=False, task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 1))
 def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str] | None = None,
            speakers: list[int] | None = None, quiet: bool = False) -> EncodeSummary:
-    """Encode every committed take with the newest (or the named) encoder of each kind; skips what is done."""
+    """Encode every committed take with the newest (or the named) encoder of each kind; skips what is done.
+
+    A run that stored rows ends by compacting them into few files."""
+    started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
-    wh = Warehouse(warehouse)
+    wh = Warehouse(warehouse).for_run(current_run_id())
     names = check_kind_names(kinds)
     named = {encoder_kind(find_encoder(wh, "", e).kind).group: e for e in (encoder_ids or [])}
     summary = EncodeSummary()
@@ -90,7 +96,7 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
     # a group or kind name -> its newest encoder, unless --encoder names one of that group
     encoders = [load_encoder(wh, name, named.get(_group(name))) for name in names]
     jobs = [(enc, take) for enc in encoders for take in takes]
-    futures = [encode_take.submit(str(wh.root), enc, take) for enc, take in jobs]
+    futures = [encode_take.submit(wh, enc, take) for enc, take in jobs]
     index = dict(zip(futures, jobs))
     for i, fut in enumerate(as_completed(futures), 1):
         res = fut.result(raise_on_failure=False)
@@ -103,21 +109,25 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
             detail = f"{res.rows} rows" if res.status == "ok" else res.message
             print(f"[{i:>{len(str(len(futures)))}}/{len(futures)}] {res.status:<7} {res.group:<8} "
                   f"{res.take_id:<24} {detail}  {res.seconds:.2f} s", file=sys.stderr, flush=True)
+    if summary.count("ok"):
+        compact(wh)
     summary.seconds = time.perf_counter() - t0
+    record_run(wh, "encode", started, {"kinds": kinds, "encoder_ids": encoder_ids, "speakers": speakers},
+               describe_task_runner(), summary.line)
     if not quiet:
         print(summary.line, file=sys.stderr, flush=True)
     return summary
 
 
-def run_encode(warehouse, workers: int = 0, **kwargs) -> EncodeSummary:
-    """Run the encode flow with gesturedb's Prefect settings."""
+def run_encode(warehouse, workers: int = 0, runner: str = "threads", **kwargs) -> EncodeSummary:
+    """Run the encode flow with gesturedb's Prefect settings on `runner` (threads: a pool of `workers`)."""
     import torch
 
     from flows.settings import flow_settings
 
-    workers = workers or os.cpu_count() or 1
-    # Takes run in parallel threads; torch's own threads on top of them would oversubscribe the cores.
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+    spec = parse_runner(runner, workers)
+    if not spec.is_dask:
+        # Takes run in parallel threads; torch's own threads on top of them would oversubscribe the cores.
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // spec.workers))
     with flow_settings():
-        return encode.with_options(task_runner=ThreadPoolTaskRunner(max_workers=workers))(
-            warehouse=str(warehouse), **kwargs)
+        return encode.with_options(task_runner=task_runner(spec))(warehouse=str(warehouse), **kwargs)

@@ -14,12 +14,15 @@ from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 import flows.settings  # noqa: F401  (environment first)
+from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner
 from pipeline.beat.take import IngestOptions, commit_id_for, process_take
 from pipeline.contract import PIPELINE_VERSION
 from pipeline.errors import InputError
 from pipeline.formats.sources import TakeSource, discover_takes, sha256_file
 from warehouse.catalog import build_catalog
+from warehouse.maintenance import compact, maintain
 from warehouse.rows import error_table, skeleton_table, take_tables
+from warehouse.runs import record_run
 from warehouse.store import Warehouse
 
 
@@ -69,11 +72,10 @@ def _error_rows(source: TakeSource, exc: BaseException, severity: str, attempt: 
 
 @task(name="ingest-take", task_run_name="ingest-{source.take_id}", retries=2, retry_delay_seconds=0.5,
       retry_condition_fn=_retry_on_io, cache_policy=NO_CACHE)
-def ingest_take(source: TakeSource, warehouse_root: str, options: IngestOptions,
+def ingest_take(source: TakeSource, wh: Warehouse, options: IngestOptions,
                 committed: dict[str, str], failed_before: dict[str, str]) -> TakeOutcome:
     """Parse one take and commit it, or record why it failed; skip it when its sources are unchanged."""
     t0 = time.perf_counter()
-    wh = Warehouse(warehouse_root)
     hashes = {role: (sha256_file(p) if p is not None else None) for role, p in source.files.items()}
     commit_id = commit_id_for(hashes, options, PIPELINE_VERSION)
     if committed.get(source.take_id) == commit_id:
@@ -119,17 +121,21 @@ def _progress_line(i: int, n: int, o: TakeOutcome) -> str:
 @flow(name="ingest", log_prints=False, task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 1))
 def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split_rule: str = "beat",
            rotation_convention: str = "physical", retry_failed: bool = False,
-           quiet: bool = False) -> IngestSummary:
-    """Ingest every take under a BEAT folder into the warehouse, skipping unchanged takes."""
+           maintain_keep_days: float | None = None, quiet: bool = False) -> IngestSummary:
+    """Ingest every take under a BEAT folder into the warehouse, skipping unchanged takes.
+
+    A run that changed something ends by compacting what it wrote, and with `maintain_keep_days` also
+    expires older snapshots (`gesturedb maintain`), as a scheduled deployment does."""
+    started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     options = IngestOptions(rotation_convention=rotation_convention, split_rule=split_rule)
-    wh = Warehouse(warehouse)
+    wh = Warehouse(warehouse).for_run(current_run_id())
     summary = IngestSummary(str(wh.root))
     sources = discover_takes(source, set(speakers) if speakers else None)
     build_catalog(wh)  # creates the lake on the first run; nothing (no snapshot) once it is current
     committed = wh.committed_commits()
     failed_before = {} if retry_failed else _failed_before(wh)
-    futures = list(ingest_take.map(sources, unmapped(str(wh.root)), unmapped(options),
+    futures = list(ingest_take.map(sources, unmapped(wh), unmapped(options),
                                    unmapped(committed), unmapped(failed_before))) if sources else []
     by_future = dict(zip(futures, sources))
     for i, fut in enumerate(as_completed(futures), 1):
@@ -142,17 +148,27 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
         if not quiet:
             print(_progress_line(i, len(futures), result), file=sys.stderr, flush=True)
     summary.outcomes.sort(key=lambda o: o.take_id)
+    if summary.count("ok") or summary.count("failed"):
+        compact(wh)  # readers of the views stay fast without anyone running maintain
+        if maintain_keep_days is not None:
+            report = maintain(wh, keep_days=maintain_keep_days)
+            if not quiet:
+                print(report.line, file=sys.stderr, flush=True)
     summary.seconds = time.perf_counter() - t0
+    record_run(wh, "ingest", started, {"source": source, "speakers": speakers, "split_rule": split_rule,
+                                       "rotation_convention": rotation_convention, "retry_failed": retry_failed,
+                                       "maintain_keep_days": maintain_keep_days},
+               describe_task_runner(), summary.line)
     if not quiet:
         print(summary.line, file=sys.stderr, flush=True)
     return summary
 
 
-def run_ingest(source: str | Path, warehouse: str | Path, workers: int = 0, **kwargs) -> IngestSummary:
-    """Run the ingest flow with gesturedb's Prefect settings and a thread pool of `workers`."""
+def run_ingest(source: str | Path, warehouse: str | Path, workers: int = 0, runner: str = "threads",
+               **kwargs) -> IngestSummary:
+    """Run the ingest flow with gesturedb's Prefect settings on `runner` (threads: a pool of `workers`)."""
     from flows.settings import flow_settings
 
-    workers = workers or os.cpu_count() or 1
     with flow_settings():
-        return ingest.with_options(task_runner=ThreadPoolTaskRunner(max_workers=workers))(
+        return ingest.with_options(task_runner=task_runner(parse_runner(runner, workers)))(
             source=str(source), warehouse=str(warehouse), **kwargs)

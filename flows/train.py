@@ -4,16 +4,19 @@ from __future__ import annotations
 import os
 import sys
 import time
+from datetime import datetime, timezone
 
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
 import flows.settings  # noqa: F401  (environment first)
+from flows.runners import current_run_id
 from pipeline.encoders.registry import PROFILES, TrainRequest, check_kind_names, kind_for_training
 from warehouse.features import list_takes, training_set
 from warehouse.lake import check_snapshot, current_snapshot
 from warehouse.models import EncoderRecord, encoder_id_for, save_encoder
 from warehouse.rows import training_output_table
+from warehouse.runs import record_run
 from warehouse.store import Warehouse
 
 
@@ -23,13 +26,12 @@ def _say(quiet: bool, msg: str) -> None:
 
 
 @task(name="train-encoder", task_run_name="train-{name}", cache_policy=NO_CACHE)
-def train_encoder(warehouse: str, name: str, request: TrainRequest, split: str, speakers: list[int] | None,
+def train_encoder(wh: Warehouse, name: str, request: TrainRequest, split: str, speakers: list[int] | None,
                   snapshot: int, quiet: bool) -> str:
     """Train (or register) the kind a `--kind` group or kind name picks; store checkpoint, row, outputs."""
     import torch
 
     torch.set_num_threads(max(1, os.cpu_count() or 1))  # one model at a time: each uses every core
-    wh = Warehouse(warehouse)
     kind = kind_for_training(name, request)
     data = training_set(wh, kind.trains_on, split, speakers, snapshot) if kind.trains_on else None
     t0 = time.perf_counter()
@@ -66,7 +68,8 @@ def train(warehouse: str, kinds: list[str] | None = None, profile: str = "small"
         raise ValueError(f"unknown profile {profile!r}; choose {' or '.join(PROFILES)}")
     checkpoints = dict(checkpoints or {})
     check_kind_names(list(checkpoints))
-    wh = Warehouse(warehouse)
+    started = datetime.now(timezone.utc)
+    wh = Warehouse(warehouse).for_run(current_run_id())
     con = wh.connection()
     snapshot = current_snapshot(con) if snapshot is None else check_snapshot(con, snapshot)
     if not list_takes(wh, speakers, snapshot=snapshot):
@@ -75,7 +78,10 @@ def train(warehouse: str, kinds: list[str] | None = None, profile: str = "small"
     for name in names:  # one model at a time: each already uses every core
         request = TrainRequest(profile=profile, seed=seed, steps=steps, checkpoint=checkpoints.get(name),
                                trust_checkpoint=trust_checkpoint)
-        out[name] = train_encoder(str(wh.root), name, request, split, speakers, snapshot, quiet)
+        out[name] = train_encoder(wh, name, request, split, speakers, snapshot, quiet)
+    record_run(wh, "train", started, {"kinds": kinds, "profile": profile, "split": split, "speakers": speakers,
+                                      "steps": steps, "seed": seed, "checkpoints": checkpoints, "snapshot": snapshot},
+               "threads:1", " ".join(f"{k}={v}" for k, v in out.items()))
     return out
 
 

@@ -253,12 +253,31 @@ EVALUATIONS = TableSpec("evaluations", 1, "Objective metrics (QPGesture Table 3)
     ("hellinger", pa.float64(), "Hellinger distance of velocity histograms to ground truth"),
 ), partition=None, layout="global")
 
+RUNS = TableSpec("runs", 1, "Every ingest, train and encode run that changed the lake; its snapshots name it.", (
+    ("run_id", pa.string(), "Prefect flow run id; commit_extra_info.run_id of the run's snapshots"),
+    ("flow", pa.string(), "ingest, train or encode"),
+    ("started_at", _ts, "when the run started"),
+    ("finished_at", _ts, "when it wrote this row"),
+    ("parameters_json", pa.string(), "the run's parameters"),
+    ("runner", pa.string(), "threads, dask-local:N or dask://HOST:PORT"),
+    ("summary", pa.string(), "the run's summary line"),
+    ("first_snapshot", pa.int64(), "its first snapshot"),
+    ("last_snapshot", pa.int64(), "its last snapshot before this row's"),
+    ("snapshots", pa.int64(), "how many snapshots it made before this row's"),
+    ("pipeline_version", pa.string(), "gesturedb pipeline version"),
+), partition=None, layout="global")
+
+COMMIT_LOCK = TableSpec("commit_lock", 1, "One row that every commit replacing a shared object bumps, so that two such "
+                        "commits at once conflict and one retries (a catalog without file locks, e.g. PostgreSQL).", (
+    ("n", pa.int64(), "how many such commits there were"),
+), partition=None, layout="global")
+
 DERIVED_TABLES = ("gesture_codes", "phase", "audio_units", "text_context")
 
 TABLES: dict[str, TableSpec] = {t.name: t for t in
                                 (TAKES, SPLITS, SKELETONS, POSES, AUDIO, WORDS, ANNOTATIONS, INGEST_ERRORS,
                                  ENCODERS, GESTURE_CODES, CODE_SIGNATURES, PHASE, AUDIO_UNITS, TEXT_CONTEXT,
-                                 GENERATIONS, EVALUATIONS)}
+                                 GENERATIONS, EVALUATIONS, RUNS, COMMIT_LOCK)}
 
 
 def table_spec(name: str) -> TableSpec:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import fcntl
 import importlib.util
+import json
 import os
 import random
 import time
@@ -23,6 +24,7 @@ import duckdb
 import pyarrow as pa
 
 from schemas import TABLES, TableSpec
+from warehouse.location import LakeLocation, S3Settings
 
 ALIAS = "lake"  # the name the lake is attached under in every connection
 EXTENSIONS = {"ducklake": "duckdb_extension_ducklake", "sqlite_scanner": "duckdb_extension_sqlite_scanner",
@@ -30,7 +32,6 @@ EXTENSIONS = {"ducklake": "duckdb_extension_ducklake", "sqlite_scanner": "duckdb
 _COMMIT_RETRIES = 20
 _SQLITE_BUSY_MS = 5000
 T = TypeVar("T")
-# id(connection) -> the commit lock file of its SQLite catalog (see `transaction`)
 
 
 def extension_path(name: str) -> Path:
@@ -52,31 +53,6 @@ def load_extensions(con: duckdb.DuckDBPyConnection, names: tuple[str, ...]) -> N
     """LOAD each extension from its wheel; nothing is downloaded."""
     for name in names:
         con.execute(f"LOAD '{extension_path(name)}'")
-
-
-@dataclass(frozen=True)
-class LakeLocation:
-    """Where a lake's catalog and data files live."""
-
-    catalog: str  # 'sqlite:<file>' or 'postgres:<libpq string>'
-    data_path: str  # a folder or an s3:// prefix, ending in '/'
-
-    @classmethod
-    def local(cls, root: str | Path) -> LakeLocation:
-        """The embedded default: `<root>/catalog.sqlite` and `<root>/data/`."""
-        root = Path(root)
-        return cls(f"sqlite:{root / 'catalog.sqlite'}", f"{root / 'data'}/")
-
-    @property
-    def is_local(self) -> bool:
-        return not self.data_path.startswith(("s3://", "http://", "https://"))
-
-    @property
-    def extensions(self) -> tuple[str, ...]:
-        needed = ["ducklake", "postgres_scanner" if self.catalog.startswith("postgres:") else "sqlite_scanner"]
-        if self.data_path.startswith(("s3://", "http://", "https://")):
-            needed.append("httpfs")
-        return tuple(needed)
 
 
 def _sql_type(t: pa.DataType) -> str:
@@ -106,10 +82,12 @@ def connect_lake(location: LakeLocation, create: bool = False, read_only: bool =
     """
     con = duckdb.connect()
     load_extensions(con, location.extensions)
-    if location.catalog.startswith("sqlite:"):
-        Path(location.catalog[len("sqlite:"):]).parent.mkdir(parents=True, exist_ok=True)
+    if location.sqlite_file is not None:
+        location.sqlite_file.parent.mkdir(parents=True, exist_ok=True)
     if location.is_local:
         Path(location.data_path).mkdir(parents=True, exist_ok=True)
+    else:
+        con.execute(S3Settings.from_env().duckdb_secret())
     options = f"DATA_PATH '{location.data_path}'"
     if location.is_local:
         options += ", OVERRIDE_DATA_PATH TRUE"  # the folder may have moved: its files are relative to it
@@ -119,7 +97,7 @@ def connect_lake(location: LakeLocation, create: bool = False, read_only: bool =
         options += f", SNAPSHOT_TIME '{str(at).replace(chr(39), '')}'"
     if read_only or snapshot is not None or at is not None:
         options += ", READ_ONLY"
-    if location.catalog.startswith("sqlite:"):
+    if location.sqlite_file is not None:
         # WAL lets readers go on while one process writes; the busy timeout queues writers instead of failing
         options += f", META_JOURNAL_MODE 'WAL', META_BUSY_TIMEOUT {_SQLITE_BUSY_MS}"
     # Two processes creating one new lake at once: the loser's SQLite init fails "database is locked"; again
@@ -140,6 +118,7 @@ def ensure_tables(con: duckdb.DuckDBPyConnection) -> None:
         for name, arrow_type, _ in spec.columns:
             if name not in have:
                 con.execute(f'ALTER TABLE {ALIAS}."{spec.name}" ADD COLUMN "{name}" {_sql_type(arrow_type)}')
+    con.execute(f"INSERT INTO {ALIAS}.commit_lock SELECT 0 WHERE NOT EXISTS (SELECT 1 FROM {ALIAS}.commit_lock)")
 
 
 def _create_tables(con: duckdb.DuckDBPyConnection) -> None:
@@ -210,30 +189,46 @@ def with_retry(work: Callable[[], T], retries: int = _COMMIT_RETRIES) -> T:
 
 @dataclass(frozen=True)
 class Replace:
-    """Rows for one table, replacing those that match `where` (SQL over the table's columns) first."""
+    """Rows for one table, replacing those that match `where` (SQL over the table's columns) first.
+
+    `exclusive`: an object other writers may write at the same time (a skeleton that many takes share, an
+    encoder): the commit then bumps `commit_lock`, so DuckLake sees two such commits conflict and one
+    retries, and its DELETE removes the other's copy. Without it, two commits whose DELETE matched nothing
+    would both land (DuckLake checks conflicts per table, and deleting nothing is no conflict).
+    """
 
     table: str
     rows: pa.Table
     where: str | None = None
     params: tuple = ()
+    exclusive: bool = False
 
 
-def commit(con: duckdb.DuckDBPyConnection, changes: list[Replace], message: str | None = None) -> int:
-    """Apply every change in one transaction (retried on conflict); returns the new snapshot id."""
-    def apply() -> None:
-        for i, change in enumerate(changes):
-            if change.where:
-                con.execute(f'DELETE FROM {ALIAS}."{change.table}" WHERE {change.where}', list(change.params))
-            if change.rows.num_rows:
-                name = f"_rows_{i}"
-                con.register(name, change.rows)
-                cols = ", ".join(f'"{c}"' for c in change.rows.column_names)
-                con.execute(f'INSERT INTO {ALIAS}."{change.table}" ({cols}) SELECT {cols} FROM {name}')
-                con.unregister(name)
-        if message:
-            con.execute(f"CALL {ALIAS}.set_commit_message('gesturedb', ?)", [message])
+def apply_changes(con: duckdb.DuckDBPyConnection, changes: list[Replace], message: str | None = None,
+                  run_id: str | None = None) -> None:
+    """The statements of one commit, inside the caller's transaction."""
+    if any(change.exclusive for change in changes):
+        con.execute(f"UPDATE {ALIAS}.commit_lock SET n = n + 1")
+    for i, change in enumerate(changes):
+        if change.where:
+            con.execute(f'DELETE FROM {ALIAS}."{change.table}" WHERE {change.where}', list(change.params))
+        if change.rows.num_rows:
+            name = f"_rows_{i}"
+            con.register(name, change.rows)
+            cols = ", ".join(f'"{c}"' for c in change.rows.column_names)
+            con.execute(f'INSERT INTO {ALIAS}."{change.table}" ({cols}) SELECT {cols} FROM {name}')
+            con.unregister(name)
+    if message or run_id:
+        extra = json.dumps({"run_id": run_id}) if run_id else None
+        con.execute(f"CALL {ALIAS}.set_commit_message('gesturedb', ?, extra_info => ?)", [message, extra])
 
-    with_retry(lambda: transaction(con, apply))
+
+def commit(con: duckdb.DuckDBPyConnection, changes: list[Replace], message: str | None = None,
+           run_id: str | None = None) -> int:
+    """Apply every change in one transaction (retried on conflict); returns the new snapshot id.
+
+    The snapshot's commit message says what changed; its extra info names the flow run (the `runs` table)."""
+    with_retry(lambda: transaction(con, lambda: apply_changes(con, changes, message, run_id)))
     return int(con.execute(f"FROM {ALIAS}.last_committed_snapshot()").fetchone()[0])  # ours, not a later one
 
 
@@ -252,6 +247,10 @@ def check_snapshot(con: duckdb.DuckDBPyConnection, snapshot: int) -> int:
 
 
 def snapshots(con: duckdb.DuckDBPyConnection) -> pa.Table:
-    """Every snapshot: id, time, changes and the commit message that says which run made it."""
-    return con.sql(f"SELECT snapshot_id, snapshot_time, CAST(changes AS VARCHAR) AS changes, commit_message "
-                   f"FROM ducklake_snapshots('{ALIAS}') ORDER BY snapshot_id").to_arrow_table()
+    """Every snapshot: id, time, changes, the commit message, and the flow run that made it (`runs`)."""
+    return con.sql(f"""
+        SELECT s.snapshot_id, s.snapshot_time, CAST(s.changes AS VARCHAR) AS changes, s.commit_message,
+               json_extract_string(s.commit_extra_info, '$.run_id') AS run_id, r.flow
+        FROM ducklake_snapshots('{ALIAS}') s
+        LEFT JOIN {ALIAS}.runs r ON r.run_id = json_extract_string(s.commit_extra_info, '$.run_id')
+        ORDER BY s.snapshot_id""").to_arrow_table()

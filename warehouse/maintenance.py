@@ -1,9 +1,10 @@
 """Lake maintenance: compaction, snapshot expiry that keeps what encoders were trained on, file cleanup."""
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
-from warehouse.lake import ALIAS
+from warehouse.lake import ALIAS, transaction, with_retry
 from warehouse.store import Warehouse
 
 
@@ -31,12 +32,32 @@ def data_file_count(wh: Warehouse) -> int:
                for t in tables)
 
 
+# Files at most this big are merged by the compaction that ends every ingest and encode run; bigger ones
+# are left alone, so a run rewrites only about what it wrote, not the whole table again and again.
+COMPACT_MAX_FILE_BYTES = 16 * 2**20
+
+
+def compact(wh: Warehouse) -> None:
+    """Merge the small files a run wrote (one per take and table) into few, in one snapshot of the run."""
+    con = wh.connection()
+
+    def work() -> None:
+        con.execute(f"CALL ducklake_merge_adjacent_files('{ALIAS}', max_file_size => {COMPACT_MAX_FILE_BYTES})")
+        con.execute(f"CALL {ALIAS}.set_commit_message('gesturedb', 'compact', extra_info => ?)",
+                    [json.dumps({"run_id": wh.run_id}) if wh.run_id else None])
+
+    with_retry(lambda: transaction(con, work))
+
+
 def maintain(wh: Warehouse, keep_days: float = 7.0) -> MaintenanceReport:
-    """Merge adjacent small files, expire snapshots older than `keep_days` except protected ones, clean up."""
+    """Merge small files and apply deletes, expire snapshots older than `keep_days` except protected ones,
+    and delete the files no snapshot needs."""
     con = wh.connection()
     before = data_file_count(wh)
     con.execute(f"CALL ducklake_flush_inlined_data('{ALIAS}')")
-    con.execute(f"CALL ducklake_merge_adjacent_files('{ALIAS}')")
+    # every file with deleted rows written anew without them (a replaced take), first
+    con.execute(f"CALL ducklake_rewrite_data_files('{ALIAS}', delete_threshold => 0.0)")
+    con.execute(f"CALL ducklake_merge_adjacent_files('{ALIAS}')")  # so that the rewritten ones merge too
     protected = sorted({int(r[0]) for r in con.execute(
         "SELECT DISTINCT train_snapshot FROM encoders WHERE train_snapshot IS NOT NULL").fetchall()})
     newest = con.execute(f"SELECT max(snapshot_id) FROM ducklake_snapshots('{ALIAS}')").fetchone()[0]

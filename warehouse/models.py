@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -19,6 +20,7 @@ from pipeline.encoders.registry import (
     pack_checkpoint,
     unpack_checkpoint,
 )
+from warehouse.files import read_file, write_file
 from warehouse.store import Warehouse
 
 _UNHASHED = {"history", "metrics"}  # timings and loss curves must not change an encoder's identity
@@ -90,13 +92,11 @@ def save_encoder(wh: Warehouse, record: EncoderRecord, state: dict | None) -> En
     from warehouse.rows import table_from_rows
 
     if state is not None:
-        rel = Path("models") / record.kind / f"{record.encoder_id}.pt"
-        dest = wh.root / rel
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dest.with_suffix(".pt.tmp")
-        torch.save(pack_checkpoint(record.kind, state), tmp)
-        tmp.replace(dest)
-        record.checkpoint = str(rel)
+        rel = f"models/{record.kind}/{record.encoder_id}.pt"  # under the files root: the folder or S3 prefix
+        buffer = io.BytesIO()
+        torch.save(pack_checkpoint(record.kind, state), buffer)
+        write_file(wh.location, rel, buffer.getvalue())
+        record.checkpoint = rel
     record.created_at = record.created_at or datetime.now(timezone.utc)
     wh.write_global("encoders", record.encoder_id, table_from_rows("encoders", [record.row()]))
     return record
@@ -140,11 +140,21 @@ def load_state(wh: Warehouse, record: EncoderRecord) -> dict:
 
     if record.checkpoint is None:
         raise ValueError(f"encoder {record.encoder_id} ({record.kind}) has no checkpoint")
-    path = Path(record.checkpoint)
-    path = path if path.is_absolute() else wh.root / path
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint {path} of encoder {record.encoder_id} is missing")
-    return unpack_checkpoint(record.kind, torch.load(path, map_location="cpu", weights_only=True), str(path))
+    if Path(record.checkpoint).is_absolute():
+        where, data = record.checkpoint, _read_or_none(lambda: Path(record.checkpoint).read_bytes())
+    else:
+        where = wh.location.files + record.checkpoint
+        data = _read_or_none(lambda: read_file(wh.location, record.checkpoint))
+    if data is None:
+        raise FileNotFoundError(f"checkpoint {where} of encoder {record.encoder_id} is missing")
+    return unpack_checkpoint(record.kind, torch.load(io.BytesIO(data), map_location="cpu", weights_only=True), where)
+
+
+def _read_or_none(read) -> bytes | None:
+    try:
+        return read()
+    except FileNotFoundError:
+        return None
 
 
 @dataclass

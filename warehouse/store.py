@@ -14,12 +14,13 @@ import pyarrow as pa
 
 from schemas import TABLES, table_spec
 from schemas.tables import DERIVED_TABLES
-from warehouse.lake import LakeLocation, Replace, commit, connect_lake
+from warehouse.lake import Replace, commit, connect_lake
+from warehouse.location import LakeLocation, read_lake_file, write_lake_file
 
 PER_TAKE_TABLES = tuple(n for n, t in TABLES.items() if t.per_take)
 # The column that names one stored object of each global table: writing it again replaces it.
 GLOBAL_KEYS = {"encoders": "encoder_id", "code_signatures": "encoder_id", "generations": "generation_id",
-               "evaluations": "evaluation_id", "skeletons": "skeleton_id"}
+               "evaluations": "evaluation_id", "skeletons": "skeleton_id", "runs": "run_id"}
 
 
 # One connection per thread and lake: opening one loads extensions and attaches (~0.2 s), and a DuckDB
@@ -28,11 +29,33 @@ _THREAD = threading.local()
 
 
 class Warehouse:
-    """One warehouse: a DuckLake whose catalog and data live in `root` (or where `location` says)."""
+    """One warehouse: a DuckLake whose catalog and files live in the folder `root`, or where its lake.json says."""
 
-    def __init__(self, root: str | Path, location: LakeLocation | None = None):
+    def __init__(self, root: str | Path, location: LakeLocation | None = None, run_id: str | None = None):
         self.root = Path(root).resolve()
-        self.location = location or LakeLocation.local(self.root)
+        self.location = location or read_lake_file(self.root) or LakeLocation.local(self.root)
+        self.run_id = run_id  # the flow run whose commits these are (snapshot metadata)
+
+    @classmethod
+    def open(cls, root: str | Path, catalog: str | None = None, data: str | None = None) -> Warehouse:
+        """The warehouse at `root`; `--catalog`/`--data` place a new one elsewhere and are written to lake.json.
+
+        Naming a different catalog or files root than an existing warehouse's is refused."""
+        wh = cls(root)
+        if catalog is None and data is None:
+            return wh
+        wanted = LakeLocation.from_options(wh.root, catalog, data)
+        if read_lake_file(wh.root) is None and not wh.catalog_path.is_file():
+            write_lake_file(wh.root, wanted)
+            return cls(wh.root, wanted)
+        if wanted != wh.location:
+            raise ValueError(f"--warehouse {wh.root} is {wh.location.describe()}; --catalog/--data name "
+                             f"{wanted.describe()}: leave them out, or give a new --warehouse folder")
+        return wh
+
+    def for_run(self, run_id: str | None) -> Warehouse:
+        """This warehouse, with commits labelled as made by flow run `run_id`."""
+        return Warehouse(self.root, self.location, run_id)
 
     @property
     def catalog_path(self) -> Path:
@@ -40,8 +63,9 @@ class Warehouse:
         return self.root / "catalog.sqlite"
 
     def exists(self) -> bool:
-        """True when the warehouse has been created (by an ingest or a demo)."""
-        return self.catalog_path.is_file() or not self.location.catalog.startswith("sqlite:")
+        """True when the warehouse has been created (by an ingest or a demo), or names a remote catalog."""
+        sqlite = self.location.sqlite_file
+        return sqlite.is_file() if sqlite is not None else True
 
     def check_layout(self) -> None:
         """Refuse a folder written by gesturedb before the DuckLake warehouse (Parquet files + catalog.duckdb)."""
@@ -55,7 +79,7 @@ class Warehouse:
         self.check_layout()
         cache = _THREAD.__dict__.setdefault("connections", {})
         con = cache.get(self.location)
-        if con is None or (create and not self.catalog_path.is_file()):
+        if con is None or (create and not self.exists()):
             if not create and not self.exists():
                 raise FileNotFoundError(f"no warehouse at {self.root}: run `gesturedb ingest` or `gesturedb demo` "
                                         "with this --warehouse first")
@@ -67,6 +91,9 @@ class Warehouse:
         con = _THREAD.__dict__.get("connections", {}).pop(self.location, None)
         if con is not None:
             con.close()
+
+    def _commit(self, changes: list[Replace], message: str, create: bool = False) -> int:
+        return commit(self.connection(create=create), changes, message, self.run_id)
 
     # --- writes -----------------------------------------------------------------------------------------
     def _rows(self, name: str, table: pa.Table, speaker_id: int | None) -> pa.Table:
@@ -95,8 +122,8 @@ class Warehouse:
         if skeleton is not None and not self._has_skeleton(skeleton[0]):  # content-addressed: stored once
             skeleton_id, rows = skeleton
             changes.insert(0, Replace("skeletons", self._rows("skeletons", rows, speaker_id),
-                                      "skeleton_id = ?", (skeleton_id,)))
-        return commit(self.connection(create=True), changes, f"ingest {take_id} {commit_id}")
+                                      "skeleton_id = ?", (skeleton_id,), exclusive=True))
+        return self._commit(changes, f"ingest {take_id} {commit_id}", create=True)
 
     def _has_skeleton(self, skeleton_id: str) -> bool:
         con = self.connection(create=True)
@@ -104,8 +131,8 @@ class Warehouse:
 
     def record_errors(self, speaker_id: int, take_id: str, table: pa.Table) -> None:
         """Append ingest_errors rows of one take (history is never rewritten)."""
-        commit(self.connection(create=True), [Replace("ingest_errors", self._rows("ingest_errors", table, speaker_id))],
-               f"ingest errors {take_id}")
+        self._commit([Replace("ingest_errors", self._rows("ingest_errors", table, speaker_id))],
+                     f"ingest errors {take_id}", create=True)
 
     def has_derived(self, tables: tuple[str, ...], take_id: str, encoder_id: str, take_commit_id: str) -> bool:
         """True when an encoder's rows of one take commit are stored in every one of `tables`."""
@@ -121,15 +148,15 @@ class Warehouse:
                 raise ValueError(f"{name} is not a derived table")
         changes = [Replace(name, self._rows(name, rows, speaker_id), "take_id = ? AND encoder_id = ?",
                            (take_id, encoder_id)) for name, rows in tables.items()]
-        return commit(self.connection(), changes, f"encode {take_id} {encoder_id}")
+        return self._commit(changes, f"encode {take_id} {encoder_id}")
 
     def write_global(self, table: str, name: str, rows: pa.Table, speaker_id: int | None = None) -> int:
         """Store rows of a table that belongs to no take, replacing the object `name` (its key value)."""
         if table_spec(table).layout != "global":
             raise ValueError(f"{table} is not a global table")
         key = GLOBAL_KEYS[table]
-        return commit(self.connection(create=True), [Replace(table, self._rows(table, rows, speaker_id),
-                                                             f'"{key}" = ?', (name,))], f"{table} {name}")
+        return self._commit([Replace(table, self._rows(table, rows, speaker_id), f'"{key}" = ?', (name,),
+                                     exclusive=True)], f"{table} {name}", create=True)
 
     # --- reads ------------------------------------------------------------------------------------------
     def read(self, table: str, columns: list[str] | None = None) -> pa.Table:

@@ -41,6 +41,36 @@ def add_warehouse_option(p: argparse.ArgumentParser, help_text: str | None = "wa
     p.add_argument("--warehouse", required=True, type=Path, help=help_text)
 
 
+def add_location_options(p: argparse.ArgumentParser) -> None:
+    """--catalog and --data: where a new warehouse's catalog and files go (recorded in its lake.json)."""
+    p.add_argument("--catalog", help="catalog database: postgresql://USER:PASSWORD@HOST:PORT/DB (default: "
+                                     "WAREHOUSE/catalog.sqlite)")
+    p.add_argument("--data", help="files root: s3://BUCKET/PREFIX, with the usual AWS_* settings "
+                                  "(AWS_ENDPOINT_URL for S3-compatible stores); default: the WAREHOUSE folder")
+
+
+def add_runner_option(p: argparse.ArgumentParser) -> None:
+    """--runner: where the flow's tasks run."""
+    p.add_argument("--runner", default="threads",
+                   help="threads (default), dask-local:N (a Dask cluster of N processes here) or "
+                        "dask://HOST:PORT (a running Dask scheduler)")
+
+
+def open_warehouse(args: argparse.Namespace):
+    """The --warehouse of a command that may create it, placed by --catalog/--data when given."""
+    from warehouse.store import Warehouse
+
+    new_or_existing_dir("--warehouse", args.warehouse)
+    return Warehouse.open(args.warehouse, getattr(args, "catalog", None), getattr(args, "data", None))
+
+
+def check_runner(args: argparse.Namespace) -> None:
+    """--runner must be one of its forms."""
+    from flows.runners import parse_runner
+
+    parse_runner(args.runner, getattr(args, "workers", 0) or 0)
+
+
 # --- checks -------------------------------------------------------------------------------------------
 def at_least(option: str, value: float | None, minimum: float) -> None:
     """Refuse a number below `minimum` (None: the option was not given)."""
@@ -100,16 +130,16 @@ def new_or_existing_dir(option: str, path: Path | None) -> Path | None:
 
 
 def existing_warehouse(path: Path):
-    """The warehouse at --warehouse, refused unless ingest has made one there (its catalog.sqlite)."""
+    """The warehouse at --warehouse, refused unless ingest has made one there (catalog.sqlite or lake.json)."""
     from warehouse.store import Warehouse
 
-    wh = Warehouse(path)
     if not path.exists():
         raise FileNotFoundError(f"no warehouse at {path}: the folder does not exist; {MISSING_WAREHOUSE_HINT}")
     if not path.is_dir():
         raise NotADirectoryError(f"--warehouse {path} is a file, not a warehouse folder")
+    wh = Warehouse(path)
     wh.check_layout()
-    if not wh.catalog_path.exists():
+    if not wh.exists():
         raise FileNotFoundError(f"no warehouse at {path} (no {wh.catalog_path.name}); {MISSING_WAREHOUSE_HINT}")
     from warehouse.catalog import build_catalog
 

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     check(args)
     from flows.demo import run_demo
 
-    result = run_demo(args.warehouse, args.corpus, workers=args.workers, quiet=args.quiet,
+    result = run_demo(args.warehouse, args.corpus, workers=args.workers, runner=args.runner, quiet=args.quiet,
                       train=not args.ingest_only, steps=args.steps, takes=args.takes, seconds=args.seconds)
     if not args.quiet:
         _print_summary(args.warehouse, result)

@@ -6,10 +6,12 @@ from pathlib import Path
 
 from gesturedb.cli.common import (
     add_kind_option,
+    add_runner_option,
     add_warehouse_option,
     at_least,
     check_encoder_ids,
     check_kinds,
+    check_runner,
     check_split,
     existing_file,
     existing_warehouse,
@@ -52,7 +54,8 @@ def _add_encode(sub) -> None:
     add_kind_option(p, "which encoders to run; repeat for several (default: all four)")
     p.add_argument("--encoder", action="append", help="use this encoder_id for its kind (repeatable)")
     p.add_argument("--speakers", type=speakers, help="only these speaker ids")
-    p.add_argument("--workers", type=int, default=0, help="takes encoded at once (default: CPU count)")
+    add_runner_option(p)
+    p.add_argument("--workers", type=int, default=0, help="threads of --runner threads (default: CPU count)")
     p.add_argument("--quiet", action="store_true", help="print only errors")
     p.set_defaults(run=run_encode)
 
@@ -110,6 +113,7 @@ def check_encode(args: argparse.Namespace) -> None:
     from warehouse.models import find_encoder
 
     at_least("--workers", args.workers, 0)
+    check_runner(args)
     names = check_kinds(args.kind)
     wh = existing_warehouse(args.warehouse)
     check_encoder_ids(wh, args.encoder)
@@ -122,6 +126,6 @@ def run_encode(args: argparse.Namespace) -> int:
     check_encode(args)
     from flows.encode import run_encode as encode_flow
 
-    summary = encode_flow(args.warehouse, workers=args.workers, kinds=args.kind, encoder_ids=args.encoder,
+    summary = encode_flow(args.warehouse, workers=args.workers, runner=args.runner, kinds=args.kind, encoder_ids=args.encoder,
                           speakers=args.speakers, quiet=args.quiet)
     return 1 if summary.count("failed") else 0

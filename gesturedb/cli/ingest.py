@@ -4,7 +4,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gesturedb.cli.common import add_warehouse_option, at_least, existing_dir, new_or_existing_dir, speakers
+from gesturedb.cli.common import (
+    add_location_options,
+    add_runner_option,
+    add_warehouse_option,
+    at_least,
+    check_runner,
+    existing_dir,
+    open_warehouse,
+    speakers,
+)
 
 INGEST_DESCRIPTION = ("Ingest every take under SOURCE (<SOURCE>/<speaker>/<take>.{bvh,wav,TextGrid,txt,csv}) as "
                       "a Prefect flow: one task per take, each committed atomically; unchanged takes are skipped, "
@@ -15,16 +24,19 @@ SCHEDULE_DESCRIPTION = ("Register a Prefect deployment of the ingest flow on a c
 
 
 def add_ingest_options(p: argparse.ArgumentParser) -> None:
-    """--warehouse, --workers and --quiet, as ingest and demo take them."""
+    """--warehouse, --catalog, --data, --runner, --workers and --quiet, as ingest and demo take them."""
     add_warehouse_option(p, "warehouse folder (created if absent)")
-    p.add_argument("--workers", type=int, default=0, help="takes processed at once (default: CPU count)")
+    add_location_options(p)
+    add_runner_option(p)
+    p.add_argument("--workers", type=int, default=0, help="threads of --runner threads (default: CPU count)")
     p.add_argument("--quiet", action="store_true", help="print only errors")
 
 
-def check_ingest_options(args: argparse.Namespace) -> None:
-    """--workers and a --warehouse that is a folder (or absent) nobody else is writing."""
+def check_ingest_options(args: argparse.Namespace):
+    """--workers, --runner and the warehouse (a folder or absent; --catalog/--data as it was made with)."""
     at_least("--workers", args.workers, 0)
-    new_or_existing_dir("--warehouse", args.warehouse)
+    check_runner(args)
+    return open_warehouse(args)
 
 
 def _add_ingest(sub) -> None:
@@ -48,7 +60,10 @@ def _add_schedule(sub) -> None:
                        description=SCHEDULE_DESCRIPTION)
     p.add_argument("source", type=Path, help="BEAT root folder to watch")
     add_warehouse_option(p)
+    add_location_options(p)
     p.add_argument("--cron", required=True, help='cron expression, e.g. "*/30 * * * *"')
+    p.add_argument("--maintain-keep-days", type=float, metavar="DAYS",
+                   help="after each ingest that changed something, run `maintain` keeping DAYS of snapshots")
     p.add_argument("--name", help="deployment name (default: ingest-<source path>)")
     p.add_argument("--speakers", type=speakers, help="only these speaker ids")
     p.add_argument("--split-rule", choices=["beat", "qpgesture"], default="beat")
@@ -71,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     check_ingest_options(args)
     from flows.ingest import run_ingest
 
-    summary = run_ingest(args.source, args.warehouse, workers=args.workers, speakers=args.speakers,
+    summary = run_ingest(args.source, args.warehouse, workers=args.workers, runner=args.runner, speakers=args.speakers,
                          split_rule=args.split_rule, rotation_convention=args.rotation_convention,
                          retry_failed=args.retry_failed, quiet=args.quiet)
     return 1 if summary.count("failed") else 0
@@ -89,10 +104,12 @@ def _check_cron(cron: str) -> None:
 def run_schedule(args: argparse.Namespace) -> int:
     """`gesturedb schedule`: serve the deployment until stopped."""
     existing_dir("source folder", args.source)
-    new_or_existing_dir("--warehouse", args.warehouse)
+    at_least("--maintain-keep-days", args.maintain_keep_days, 0)
+    open_warehouse(args)
     _check_cron(args.cron)
     from flows.schedule import serve_ingest
 
     serve_ingest(str(args.source.resolve()), str(args.warehouse.resolve()), args.cron, args.name,
-                 speakers=args.speakers, split_rule=args.split_rule, rotation_convention=args.rotation_convention)
+                 speakers=args.speakers, split_rule=args.split_rule, rotation_convention=args.rotation_convention,
+                 maintain_keep_days=args.maintain_keep_days)
     return 0

@@ -72,9 +72,10 @@ def test_bad_speaker_list_is_refused(capsys):
 def test_schedule_builds_a_cron_deployment_of_ingest():
     from flows.schedule import ingest_deployment
 
-    dep = ingest_deployment("/data/beat", "/wh", "*/30 * * * *", speakers=[2, 10], split_rule="qpgesture")
+    dep = ingest_deployment("/data/beat", "/wh", "*/30 * * * *", speakers=[2, 10], split_rule="qpgesture",
+                            maintain_keep_days=7.0)
     assert dep.name == "ingest-data-beat"
     assert [s.schedule.cron for s in dep.schedules] == ["*/30 * * * *"]
     assert dep.parameters == {"source": "/data/beat", "warehouse": "/wh", "speakers": [2, 10],
-                              "split_rule": "qpgesture"}
+                              "split_rule": "qpgesture", "maintain_keep_days": 7.0}
     assert dep.flow_name == "ingest"

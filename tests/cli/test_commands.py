@@ -123,13 +123,15 @@ def test_generate_writes_a_60_fps_bvh_of_the_speech_length_and_a_gif(searchable,
 def test_evaluate_prints_table_3_and_writes_evaluations(searchable, capsys):
     root, wh = searchable
     takes = source_takes(root)
+    # the session's warehouse may hold evaluations of other tests (it is copied here): look at the new one
+    earlier = {r["evaluation_id"] for r in sql_json(wh, "SELECT DISTINCT evaluation_id FROM evaluations", capsys)}
     capsys.readouterr()
     assert main(["evaluate", "--warehouse", str(wh), "--split", "test", "--max-seconds", "8.5"]) == 0
     table = capsys.readouterr().out
     names = [line.split("|")[0].strip() for line in table.splitlines() if "|" in line]
     assert names == ["Name", "Ground Truth", *METHODS]
-    rows = sql_json(wh, "SELECT speaker_id, method, n_sequences, jerk_mean, diversity FROM evaluations "
-                        "ORDER BY method", capsys)
+    rows = [r for r in sql_json(wh, "SELECT evaluation_id, speaker_id, method, n_sequences, jerk_mean, diversity "
+                                    "FROM evaluations ORDER BY method", capsys) if r["evaluation_id"] not in earlier]
     test_takes = [takes[t] for t in takes if SPLIT[t] == "test"]
     assert sorted(r["method"] for r in rows) == sorted(["ground_truth", *METHODS])
     assert {r["speaker_id"] for r in rows} == {speaker for speaker, _ in test_takes} == {2}

@@ -1,6 +1,7 @@
 """End to end: demo-format corpus -> Prefect ingest flow -> DuckLake warehouse -> DuckDB queries."""
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -176,9 +177,19 @@ def test_rerun_does_nothing_and_a_changed_source_replaces_its_take(ingested, tmp
     assert after["skeletons"] == before["skeletons"]  # the skeleton is content-addressed: stored once
     assert {t: r for t, r in after["ingest_errors"].items() if t != changed} == \
            {t: r for t, r in before["ingest_errors"].items() if t != changed}
-    # The run made snapshots of this take alone: its commit, and any warnings it recorded.
-    made = [m for i, m in _snapshot_messages(wh).items() if i > last]
-    assert f"ingest {changed} {new_commit}" in made and all(changed in m for m in made), made
+    # The run made snapshots of this take alone: its commit, any warnings it recorded, the compaction of
+    # what it wrote; then its `runs` row, which names those snapshots and the run's parameters.
+    made = {i: m for i, m in _snapshot_messages(wh).items() if i > last}
+    *work, run_row = sorted(made)
+    assert f"ingest {changed} {new_commit}" in made.values(), made
+    assert all(changed in made[i] or made[i] == "compact" for i in work), made
+    run = query(wh, "SELECT * FROM runs ORDER BY finished_at DESC LIMIT 1").to_pylist()[0]
+    assert made[run_row] == f"runs {run['run_id']}" and run["flow"] == "ingest"
+    assert (run["first_snapshot"], run["last_snapshot"], run["snapshots"]) == (work[0], work[-1], len(work))
+    assert json.loads(run["parameters_json"])["source"] == str(src) and run["runner"] == "threads:2"
+    by_run = query(wh, "SELECT snapshot_id FROM ducklake_snapshots('lake') "
+                       f"WHERE commit_extra_info->>'run_id' = '{run['run_id']}' ORDER BY 1").column(0).to_pylist()
+    assert by_run == [*work, run_row]
     # The words now stored are the ones the generator spoke with seed 99 (read from the generator, not the TextGrid).
     new_words = query(wh, f"SELECT word FROM words WHERE take_id = '{changed}' ORDER BY word_index").column(0)
     spoken = list(synthesize_take(DemoTake(changed, 2, 5.0, 99)).words.labels)

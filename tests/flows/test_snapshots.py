@@ -97,3 +97,28 @@ def test_a_reader_session_stays_open_while_ingest_replaces_a_take(tmp_path, pref
     assert proc.returncode == 0, err
     new = reader.execute(sql).fetchone()[0]
     assert new != old and answers <= {old, new}
+
+
+def _files(wh: Warehouse, table: str) -> int:
+    return query(wh, f"SELECT count(*) FROM ducklake_list_files('lake', '{table}')").column(0)[0].as_py()
+
+
+def test_an_ingest_compacts_what_it_wrote_and_maintains_when_asked(tmp_path, prefect_harness):
+    takes = (*TAKES, DemoTake("2_scott_0_11_11", 2, 6.0, 3))
+    write_demo_corpus(tmp_path / "src", takes)
+    assert run_ingest(tmp_path / "src", tmp_path / "wh", workers=2, quiet=True).count("ok") == 3
+    wh = Warehouse(tmp_path / "wh")
+    # one Parquet file per take was written, and the run's compaction merged them: one per table
+    assert _files(wh, "poses") == 1 and _files(wh, "words") == 1
+    assert query(wh, "SELECT count(*) FROM poses").column(0)[0].as_py() == sum(
+        round(t.duration_s * 60) for t in takes)
+    snapshots_before = _snapshot_count(wh)
+    # as a scheduled deployment with --maintain-keep-days 0 runs it: a changed take, then maintain
+    write_demo_corpus(tmp_path / "src", (DemoTake("2_scott_0_11_11", 2, 6.0, 9),))
+    run = run_ingest(tmp_path / "src", tmp_path / "wh", workers=1, quiet=True, maintain_keep_days=0)
+    assert run.count("ok") == 1
+    # every older snapshot expired but the newest ones (the run's own `runs` row comes after maintain)
+    assert _snapshot_count(wh) <= 2 < snapshots_before
+    assert _files(wh, "poses") == 1  # the replaced take's rows rewritten away, the rest kept
+    assert query(wh, "SELECT count(*) FROM poses").column(0)[0].as_py() == sum(
+        round(t.duration_s * 60) for t in takes)

@@ -7,7 +7,8 @@ import time
 
 import pyarrow as pa
 
-from warehouse.lake import LakeLocation, Replace, commit, connect_lake
+from warehouse.lake import Replace, commit, connect_lake
+from warehouse.location import LakeLocation
 
 
 def words(take_id: str, speaker: int, n: int, commit_id: str) -> pa.Table:

@@ -14,8 +14,8 @@ import pytest
 
 from schemas import TABLES
 from tests.warehouse.lake_worker import words
-from warehouse.lake import (EXTENSIONS, LakeLocation, Replace, commit, connect_lake, extension_path, snapshots,
-                            table_ddl)
+from warehouse.lake import EXTENSIONS, Replace, commit, connect_lake, extension_path, snapshots, table_ddl
+from warehouse.location import LakeLocation
 
 ROOT = Path(__file__).resolve().parents[2]
 

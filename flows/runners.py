@@ -1,0 +1,93 @@
+"""Where a flow's tasks run: a thread pool here, a Dask LocalCluster of processes, or a running Dask scheduler.
+
+`--runner threads` (default), `--runner dask-local:N`, `--runner dask://HOST:PORT`; the Dask ones go through
+prefect-dask's DaskTaskRunner, so tasks are the same Prefect tasks with the same retries and states.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import re
+from dataclasses import dataclass
+
+RUNNER_FORMS = "threads, dask-local:N (N worker processes) or dask://HOST:PORT (a running Dask scheduler)"
+
+
+@dataclass(frozen=True)
+class RunnerSpec:
+    """A parsed --runner value."""
+
+    kind: str  # threads, dask-local, dask
+    workers: int = 0  # threads or local worker processes; 0: CPU count
+    address: str | None = None  # tcp://HOST:PORT of a Dask scheduler
+
+    @property
+    def is_dask(self) -> bool:
+        return self.kind != "threads"
+
+    def __str__(self) -> str:
+        if self.kind == "dask":
+            return self.address.replace("tcp://", "dask://")
+        return f"dask-local:{self.workers}" if self.kind == "dask-local" else "threads"
+
+
+def parse_runner(text: str, workers: int = 0) -> RunnerSpec:
+    """A RunnerSpec from `--runner` (and `--workers` for the thread pool); ValueError names the forms."""
+    if text == "threads":
+        return RunnerSpec("threads", workers or os.cpu_count() or 1)
+    local = re.fullmatch(r"dask-local:(\d+)", text)
+    if local and int(local.group(1)) > 0:
+        return RunnerSpec("dask-local", int(local.group(1)))
+    remote = re.fullmatch(r"dask://([^:/\s]+):(\d+)", text)
+    if remote:
+        return RunnerSpec("dask", address=f"tcp://{remote.group(1)}:{remote.group(2)}")
+    raise ValueError(f"--runner {text!r}: give {RUNNER_FORMS}")
+
+
+def task_runner(spec: RunnerSpec):
+    """The Prefect task runner of a spec."""
+    if not spec.is_dask:
+        from prefect.task_runners import ThreadPoolTaskRunner
+
+        return ThreadPoolTaskRunner(max_workers=spec.workers)
+    from prefect_dask import DaskTaskRunner
+
+    if spec.kind == "dask":
+        return DaskTaskRunner(address=spec.address)
+    # One thread per worker process: the work is numpy/torch, which use the cores themselves, and each
+    # thread keeps its own lake connection. No dashboard (nothing to reach it from here).
+    return DaskTaskRunner(cluster_class="distributed.LocalCluster", cluster_kwargs={
+        "n_workers": spec.workers, "processes": True, "threads_per_worker": 1, "dashboard_address": None,
+        "silence_logs": logging.WARNING})
+
+
+def quiet_dask_logs() -> None:
+    """Dask's scheduler and nanny log every worker start and stop at INFO; keep warnings only."""
+    for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.worker",
+                 "distributed.core", "distributed.http.proxy"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
+def current_run_id() -> str | None:
+    """The id of the Prefect flow run this is called from (None outside one)."""
+    from prefect.context import FlowRunContext
+
+    ctx = FlowRunContext.get()
+    return str(ctx.flow_run.id) if ctx is not None and ctx.flow_run is not None else None
+
+
+def describe_task_runner() -> str:
+    """The running flow's task runner as a --runner value, for the `runs` table."""
+    from prefect.context import FlowRunContext
+
+    ctx = FlowRunContext.get()
+    runner = ctx.task_runner if ctx is not None else None
+    name = type(runner).__name__
+    if name == "DaskTaskRunner":
+        address = getattr(runner, "address", None)
+        if address:
+            return address.replace("tcp://", "dask://")
+        return f"dask-local:{(getattr(runner, 'cluster_kwargs', None) or {}).get('n_workers', '?')}"
+    if name == "ThreadPoolTaskRunner":
+        return f"threads:{getattr(runner, '_max_workers', None) or getattr(runner, 'max_workers', '?')}"
+    return name
