@@ -22,17 +22,19 @@ under its speaker's folder. Per scale it measures:
 Goals (the project's scale issue): 100x ingest at least as many takes/s as 1x; every query under 100 ms at
 50x right after the ingest and at 100x after maintain. Growth from 10x to 100x (or between the two largest
 scales run) is printed as an exponent, log(t_b / t_a) / log(b / a): 1 linear, below 1 better than linear.
-Takes/s are the flow's own seconds (its summary: discovery, tasks, compaction), not Prefect or Dask start-up;
-wall-clock takes/s are printed beside them. Last stdout line: one JSON object.
+Takes/s use the flow's own seconds (its summary: discovery to compaction, including for dask-local the
+workers' start, which happens inside the flow), not the process's one-off Prefect start; wall-clock takes/s
+are printed beside them. Last stdout line: one JSON object.
 
     .venv/bin/python bench/scale.py [--scales 1,10,50,100] [--dask-scales 1,10] [--steps 20]
-                                    [--repeats 5] [--keep DIR] [--quick]
+                                    [--repeats 5] [--load-repeats 3] [--keep DIR] [--quick]
 
---scales picks the scales (1x is always built: the others copy its encoders and rows). --dask-scales the
-scales also ingested with dask-local:2 (default 1,10: at 50x and 100x that would add about as long again as
-the threads runs, so they are left out for time unless named). --quick is a smoke run well under a minute:
-2 takes of 5 s at 1x and 2x, 1 training step, dask-local:2 at 1x only; its figures are meaningless. Reads
-nothing from ../shared (all takes are synthetic), so GESTUREDB_SHARED changes nothing here.
+--scales picks the scales (1x is always built: the others copy its encoders and rows). --dask-scales names
+the scales also ingested with dask-local:2; by default 1x and 10x only: on 2 cores dask-local:2 ingests about
+half as many takes/s as threads, so 50x and 100x would add some 25 minutes. --keep DIR builds in DIR and
+keeps the warehouses and source trees there. --quick is a smoke run well under a minute: 2 takes of 5 s at
+1x and 2x, 1 training step, dask-local:2 at 1x only; its figures are meaningless. Reads nothing from
+../shared (all takes are synthetic), so GESTUREDB_SHARED changes nothing here.
 """
 from __future__ import annotations
 
@@ -41,8 +43,6 @@ import os
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("DO_NOT_TRACK", "1")
-# Dask worker processes read this at start; otherwise each logs its start and stop at INFO.
-os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
 
 import argparse
 import json
@@ -52,9 +52,9 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import duckdb
 import numpy as np
@@ -63,13 +63,12 @@ import pyarrow.compute as pc
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout, installed or not
 
-from flows.demo import demo_takes  # noqa: E402
-from flows.encode import run_encode  # noqa: E402
-from flows.ingest import run_ingest  # noqa: E402
-from flows.runners import quiet_dask_logs  # noqa: E402
-from flows.train import run_train  # noqa: E402
-from pipeline.beat.names import parse_take_name  # noqa: E402
-from pipeline.contract import (  # noqa: E402
+from flows.demo import demo_takes
+from flows.encode import run_encode
+from flows.ingest import run_ingest
+from flows.train import run_train
+from pipeline.beat.names import parse_take_name
+from pipeline.contract import (
     AUDIO_GROUPS,
     CODES_PER_WINDOW,
     FRAMES_PER_WINDOW,
@@ -77,16 +76,16 @@ from pipeline.contract import (  # noqa: E402
     TEXT_DIM,
     WINDOW_SECONDS,
 )
-from pipeline.demo.corpus import DemoTake, write_demo_corpus  # noqa: E402
-from pipeline.search.qpgesture import MatchingDatabase  # noqa: E402
-from schemas import table_spec  # noqa: E402
-from schemas.tables import DERIVED_TABLES  # noqa: E402
-from warehouse.catalog import connect  # noqa: E402
-from warehouse.features import list_takes  # noqa: E402
-from warehouse.lake import current_snapshot  # noqa: E402
-from warehouse.maintenance import compact, data_file_count, maintain  # noqa: E402
-from warehouse.search_db import load_matching_database  # noqa: E402
-from warehouse.store import Warehouse  # noqa: E402
+from pipeline.demo.corpus import DemoTake, write_demo_corpus
+from pipeline.search.qpgesture import MatchingDatabase
+from schemas import table_spec
+from schemas.tables import DERIVED_TABLES
+from warehouse.catalog import connect
+from warehouse.features import list_takes
+from warehouse.lake import current_snapshot
+from warehouse.maintenance import compact, data_file_count, maintain
+from warehouse.search_db import load_matching_database
+from warehouse.store import Warehouse
 
 QUERIES = {
     "split_minutes": "SELECT * FROM split_minutes",
@@ -146,8 +145,6 @@ class IngestRun:
 
 def ingest(source: Path, warehouse: Path, runner: str, expected: int) -> IngestRun:
     """The real ingest flow into a fresh warehouse; every take must commit."""
-    if runner != THREADS:
-        quiet_dask_logs()  # the scheduler and nannies log every worker start and stop at INFO
     t0 = time.perf_counter()
     summary = run_ingest(source, warehouse, runner=runner, quiet=True)
     wall = time.perf_counter() - t0
@@ -201,11 +198,13 @@ def copy_derived(base: BaseRows, wh: Warehouse, origin: dict[str, str]) -> dict:
     """Give `wh` the base's encoders and each take the base rows of the take it copies, as `encode` stores them."""
     t0 = time.perf_counter()
     shutil.copytree(base.root / "models", wh.root / "models", dirs_exist_ok=True)
-    # As if trained on this lake now: maintain keeps the training snapshot, as it would after a real train.
-    snapshot = current_snapshot(wh.connection())
+    # As if trained on this lake now (the 1x lake's snapshot ids mean nothing here): maintain then keeps the
+    # training snapshot, as after a real train. Registered encoders (text) have none and keep none.
+    trained_on = base.encoders["train_snapshot"]
+    now = pa.scalar(current_snapshot(wh.connection()), pa.int64())
     encoders = base.encoders.set_column(base.encoders.schema.get_field_index("train_snapshot"),
                                         base.encoders.schema.field("train_snapshot"),
-                                        pa.repeat(pa.scalar(snapshot, pa.int64()), base.encoders.num_rows))
+                                        pc.if_else(pc.is_null(trained_on), trained_on, now))
     for eid in encoders["encoder_id"].to_pylist():
         wh.write_global("encoders", eid, encoders.filter(pc.equal(encoders["encoder_id"], eid)))
         sigs = base.signatures.filter(pc.equal(base.signatures["encoder_id"], eid))
@@ -253,9 +252,10 @@ def encode_skips_all(wh: Warehouse) -> tuple[bool, float]:
 
 # ---------------------------------------------------------------- reads
 
-def _median_s(fn: Callable[[], object], repeats: int) -> float:
-    """Median seconds of `repeats` calls after one unmeasured (warm-up) call."""
-    fn()
+def _median_s(fn: Callable[[], object], repeats: int, warm_up: bool = True) -> float:
+    """Median seconds of `repeats` calls, after one unmeasured call unless the caller has just made one."""
+    if warm_up:
+        fn()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -357,12 +357,20 @@ def search_load(wh: Warehouse, folder: Path, repeats: int) -> dict:
     export_s = time.perf_counter() - t0
     n_codes = int(loaded.encoders.gesture.n_codes)
     same = _same_database(loaded.db, peer_load(folder, ids, n_codes, SEARCH_SPEAKERS, SEARCH_SPLIT))
-    lake_s = _median_s(lambda: load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT), repeats)
-    peer_s = _median_s(lambda: peer_load(folder, ids, n_codes, SEARCH_SPEAKERS, SEARCH_SPLIT), repeats)
+    # The loads above warmed both (each load opens its own connection: only the OS file cache stays warm);
+    # at 100x one load takes tens of seconds, so no further warm-up.
+    lake_s = _median_s(lambda: load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT), repeats, warm_up=False)
+    peer_s = _median_s(lambda: peer_load(folder, ids, n_codes, SEARCH_SPEAKERS, SEARCH_SPLIT), repeats,
+                       warm_up=False)
     shutil.rmtree(folder)
     return {"windows": int(loaded.db.codes.shape[0]), "lake_seconds": round(lake_s, 4),
             "parquet_seconds": round(peer_s, 4), "ratio_lake_vs_parquet": round(lake_s / peer_s, 2),
             "peer_same_arrays": same, "export_seconds": round(export_s, 3)}
+
+
+def disk_files(wh: Warehouse) -> int:
+    """Parquet files under the lake's data folder: the current ones plus those no cleanup has deleted yet."""
+    return sum(1 for _ in (wh.root / "data").rglob("*.parquet"))
 
 
 # ---------------------------------------------------------------- one scale
@@ -377,6 +385,7 @@ def run_scale(scale: int, corpus: Path, tmp: Path, args: argparse.Namespace, bas
     runs = {THREADS: ingest(src, tmp / f"wh_{scale}x", THREADS, len(origin))}
     if scale in args.dask_scales:
         runs[DASK] = ingest(src, tmp / f"wh_{scale}x_dask", DASK, len(origin))
+        Warehouse(tmp / f"wh_{scale}x_dask").close()  # the flow's own connection, in this thread
         if not args.keep:
             shutil.rmtree(tmp / f"wh_{scale}x_dask")
     out["ingest"] = {r: run.summary() for r, run in runs.items()}
@@ -398,17 +407,21 @@ def run_scale(scale: int, corpus: Path, tmp: Path, args: argparse.Namespace, bas
                 raise RuntimeError(f"{scale}x: run_encode re-encoded copied rows: they differ from what it stores")
 
     out["files_before_maintain"] = data_file_count(wh)
+    out["disk_files_before_maintain"] = disk_files(wh)
     out["query_ms_before_maintain"] = query_latencies(wh, args.repeats)
     out["search_db"] = search_load(wh, tmp / f"peer_{scale}x", args.load_repeats)
     t0 = time.perf_counter()
     report = maintain(wh, keep_days=0)
     out["maintain_seconds"] = round(time.perf_counter() - t0, 3)
     out["files_after_maintain"] = data_file_count(wh)
+    out["disk_files_after_maintain"] = disk_files(wh)
     out["snapshots_expired"] = len(report.expired)
     out["query_ms_after_maintain"] = query_latencies(wh, args.repeats)
-    out["search_db"]["lake_seconds_after_maintain"] = round(
-        _median_s(lambda: load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT), args.load_repeats), 4)
-    shutil.rmtree(src)
+    # maintain has just written the files it merged, so they are in the OS cache already
+    out["search_db"]["lake_seconds_after_maintain"] = round(_median_s(
+        lambda: load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT), args.load_repeats, warm_up=False), 4)
+    if not args.keep:
+        shutil.rmtree(src)
     return out, base, wh
 
 
@@ -432,7 +445,8 @@ def growth(results: dict[int, dict]) -> dict:
                "search_db_lake_seconds": (ra["search_db"]["lake_seconds"], rb["search_db"]["lake_seconds"]),
                "search_db_parquet_seconds": (ra["search_db"]["parquet_seconds"], rb["search_db"]["parquet_seconds"]),
                "files_before_maintain": (ra["files_before_maintain"], rb["files_before_maintain"]),
-               "files_after_maintain": (ra["files_after_maintain"], rb["files_after_maintain"])}
+               "files_after_maintain": (ra["files_after_maintain"], rb["files_after_maintain"]),
+               "disk_files_before_maintain": (ra["disk_files_before_maintain"], rb["disk_files_before_maintain"])}
     if DASK in ra["ingest"] and DASK in rb["ingest"]:
         figures["ingest_dask_flow_seconds"] = (ra["ingest"][DASK]["flow_seconds"], rb["ingest"][DASK]["flow_seconds"])
     for when in ("before_maintain", "after_maintain"):
@@ -486,9 +500,12 @@ def print_report(results: dict[int, dict], summary: dict) -> None:
     row(f"ingest {DASK} takes/s (wall)", lambda r: r["ingest"][DASK]["wall_takes_per_s"])
     row("derived rows s (encode or copy)", lambda r: r["derived"]["seconds"])
     row("derived commits", lambda r: r["derived"]["commits"])
+    row("  copied commits/s", lambda r: r["derived"]["commits_per_s"])
     row("data files after ingest", lambda r: r["files_after_ingest"])
     row("data files before maintain", lambda r: r["files_before_maintain"])
     row("data files after maintain", lambda r: r["files_after_maintain"])
+    row("parquet files on disk before", lambda r: r["disk_files_before_maintain"])
+    row("parquet files on disk after", lambda r: r["disk_files_after_maintain"])
     row("maintain s", lambda r: r["maintain_seconds"])
     row("search db windows", lambda r: r["search_db"]["windows"])
     row("search db load s (lake)", lambda r: r["search_db"]["lake_seconds"])
@@ -554,7 +571,7 @@ def main() -> None:
     corpus_takes: tuple[DemoTake, ...] = demo_takes()
     if args.quick:
         corpus_takes = demo_takes(2, 5.0)  # speaker 2's test take and a train take: the search has a window
-        args.scales, args.dask_scales, args.steps, args.repeats, args.load_repeats = [1, 2], [1], 1, 3, 1
+        args.scales, args.dask_scales, args.steps, args.repeats, args.load_repeats = [1, 2], [1], 1, 2, 1
     args.scales = sorted(set(args.scales) | {1})
     load_before = os.getloadavg()
     t_start = time.perf_counter()

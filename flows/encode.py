@@ -13,7 +13,7 @@ from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 import flows.settings  # noqa: F401  (environment first)
-from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner
+from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner, workers_reach_this_prefect
 from pipeline.encoders.registry import check_kind_names, encoder_kind, groups
 from warehouse.features import TakeInfo, encoder_input, list_takes
 from warehouse.maintenance import compact
@@ -129,5 +129,5 @@ def run_encode(warehouse, workers: int = 0, runner: str = "threads", **kwargs) -
     if not spec.is_dask:
         # Takes run in parallel threads; torch's own threads on top of them would oversubscribe the cores.
         torch.set_num_threads(max(1, (os.cpu_count() or 1) // spec.workers))
-    with flow_settings():
+    with flow_settings(), workers_reach_this_prefect(spec):
         return encode.with_options(task_runner=task_runner(spec))(warehouse=str(warehouse), **kwargs)

@@ -14,7 +14,7 @@ from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 import flows.settings  # noqa: F401  (environment first)
-from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner
+from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner, workers_reach_this_prefect
 from pipeline.beat.take import IngestOptions, commit_id_for, process_take
 from pipeline.contract import PIPELINE_VERSION
 from pipeline.errors import InputError
@@ -169,6 +169,7 @@ def run_ingest(source: str | Path, warehouse: str | Path, workers: int = 0, runn
     """Run the ingest flow with gesturedb's Prefect settings on `runner` (threads: a pool of `workers`)."""
     from flows.settings import flow_settings
 
-    with flow_settings():
-        return ingest.with_options(task_runner=task_runner(parse_runner(runner, workers)))(
-            source=str(source), warehouse=str(warehouse), **kwargs)
+    spec = parse_runner(runner, workers)
+    with flow_settings(), workers_reach_this_prefect(spec):
+        return ingest.with_options(task_runner=task_runner(spec))(source=str(source), warehouse=str(warehouse),
+                                                                  **kwargs)

@@ -8,6 +8,8 @@ from __future__ import annotations
 import logging
 import os
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 RUNNER_FORMS = "threads, dask-local:N (N worker processes) or dask://HOST:PORT (a running Dask scheduler)"
@@ -61,13 +63,6 @@ def task_runner(spec: RunnerSpec):
         "silence_logs": logging.WARNING})
 
 
-def quiet_dask_logs() -> None:
-    """Dask's scheduler and nanny log every worker start and stop at INFO; keep warnings only."""
-    for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.worker",
-                 "distributed.core", "distributed.http.proxy"):
-        logging.getLogger(name).setLevel(logging.WARNING)
-
-
 def current_run_id() -> str | None:
     """The id of the Prefect flow run this is called from (None outside one)."""
     from prefect.context import FlowRunContext
@@ -91,3 +86,29 @@ def describe_task_runner() -> str:
     if name == "ThreadPoolTaskRunner":
         return f"threads:{getattr(runner, '_max_workers', None) or getattr(runner, 'max_workers', '?')}"
     return name
+
+
+@contextmanager
+def workers_reach_this_prefect(spec: RunnerSpec) -> Iterator[None]:
+    """Local Dask workers report to this process's Prefect API instead of each starting a server of its own.
+
+    Without PREFECT_API_URL, Prefect runs a temporary server for the process. Tasks reach the workers with
+    the settings of the flow run, so the server's URL goes into those settings (and the environment the
+    worker processes inherit) while the flow runs. Workers on other machines (`dask://`) need a
+    PREFECT_API_URL that reaches a shared server.
+    """
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    if spec.kind != "dask-local" or PREFECT_API_URL.value() or os.environ.get("PREFECT_API_URL"):
+        yield
+        return
+    from prefect.server.api.server import SubprocessASGIServer
+
+    server = SubprocessASGIServer()  # the one this process's Prefect client uses: one per process
+    server.start()
+    os.environ["PREFECT_API_URL"] = server.api_url
+    try:
+        with temporary_settings(updates={PREFECT_API_URL: server.api_url}):
+            yield
+    finally:
+        os.environ.pop("PREFECT_API_URL", None)

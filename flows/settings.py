@@ -8,6 +8,9 @@ from typing import Iterator
 # Set before Prefect is imported anywhere: the machine has no internet and must not try to reach it.
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("DO_NOT_TRACK", "1")
+# Dask's scheduler, nannies and workers (also the worker processes, which inherit this) log every start and
+# stop at INFO; the flows print their own progress.
+os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
 
 
 @contextmanager

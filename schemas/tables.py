@@ -20,6 +20,9 @@ class TableSpec:
     # take: rows of one take commit, replaced with it; derived: rows an encoder made from one take commit;
     # global: rows that belong to no take commit (skeletons, errors, encoders).
     layout: str = "take"
+    # a derived table that sums up another one per take (`summary_of`), written with it in one commit so that
+    # the code-statistics views read a few rows per take instead of every frame
+    summary_of: str | None = None
 
     @property
     def per_take(self) -> bool:
@@ -203,6 +206,26 @@ AUDIO_UNITS = TableSpec("audio_units", 1, "Two quantised audio units per 10 ms s
     ("take_commit_id", pa.string(), "takes.commit_id of the audio encoded"),
 ), layout="derived")
 
+PHASE_STATS = TableSpec("phase_stats", 1, "Per take, encoder and channel: sums of phase's parameters over its frames.", (
+    ("take_id", pa.string(), "take"),
+    ("channel", pa.int16(), "phase channel, 0 .. 7"),
+    ("frames", pa.int64(), "frames summed"),
+    ("amplitude_sum", pa.float64(), "sum of amplitude[channel]"),
+    ("frequency_sum", pa.float64(), "sum of frequency[channel], Hz"),
+    ("offset_sum", pa.float64(), "sum of offset[channel]"),
+    ("encoder_id", pa.string(), "phase PAE"),
+    ("take_commit_id", pa.string(), "takes.commit_id of the poses encoded"),
+), layout="derived", summary_of="phase")
+
+AUDIO_UNIT_COUNTS = TableSpec("audio_unit_counts", 1, "Per take, encoder, group and unit: how many steps carry it.", (
+    ("take_id", pa.string(), "take"),
+    ("group", pa.int8(), "unit group, 0 (g0) or 1 (g1)"),
+    ("unit", pa.int16(), "unit, 0 .. 319"),
+    ("n", pa.int64(), "steps of the take with this unit"),
+    ("encoder_id", pa.string(), "audio unit encoder"),
+    ("take_commit_id", pa.string(), "takes.commit_id of the audio encoded"),
+), layout="derived", summary_of="audio_units")
+
 TEXT_CONTEXT = TableSpec("text_context", 1, "Per gesture unit: the words of units j-3 .. j+3 and their embedding.", (
     ("take_id", pa.string(), "take"),
     ("code_index", pa.int32(), "unit index j"),
@@ -272,12 +295,14 @@ COMMIT_LOCK = TableSpec("commit_lock", 1, "One row that every commit replacing a
     ("n", pa.int64(), "how many such commits there were"),
 ), partition=None, layout="global")
 
-DERIVED_TABLES = ("gesture_codes", "phase", "audio_units", "text_context")
+DERIVED_TABLES = ("gesture_codes", "phase", "audio_units", "text_context")  # what encoders write
 
 TABLES: dict[str, TableSpec] = {t.name: t for t in
                                 (TAKES, SPLITS, SKELETONS, POSES, AUDIO, WORDS, ANNOTATIONS, INGEST_ERRORS,
-                                 ENCODERS, GESTURE_CODES, CODE_SIGNATURES, PHASE, AUDIO_UNITS, TEXT_CONTEXT,
-                                 GENERATIONS, EVALUATIONS, RUNS, COMMIT_LOCK)}
+                                 ENCODERS, GESTURE_CODES, CODE_SIGNATURES, PHASE, PHASE_STATS, AUDIO_UNITS,
+                                 AUDIO_UNIT_COUNTS, TEXT_CONTEXT, GENERATIONS, EVALUATIONS, RUNS, COMMIT_LOCK)}
+# the per-take summaries of derived tables, written by the warehouse with their source table
+SUMMARY_TABLES = tuple(name for name, t in TABLES.items() if t.summary_of)
 
 
 def table_spec(name: str) -> TableSpec:

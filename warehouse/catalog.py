@@ -11,7 +11,6 @@ import threading
 import duckdb
 import pyarrow as pa
 
-from pipeline.contract import PHASE_CHANNELS
 from schemas import TABLES
 from warehouse.lake import ALIAS, ensure_tables, transaction, with_retry
 from warehouse.store import Warehouse
@@ -55,21 +54,23 @@ STATS_VIEWS = {
                any_value(e.n_codes) - count(*) AS dead_codes, round(count(*) / any_value(e.n_codes), 4) AS usage,
                round(exp(-sum(p * ln(p))), 3) AS perplexity, CAST(sum(n) AS BIGINT) AS units
         FROM p JOIN encoders e USING (encoder_id) GROUP BY p.encoder_id""",
+    # from the per-take counts (audio_unit_counts), not from every 10 ms step of audio_units
     "audio_unit_histogram": """
-        SELECT encoder_id, 0 AS "group", g0 AS unit, count(*) AS n FROM audio_units GROUP BY encoder_id, g0
-        UNION ALL
-        SELECT encoder_id, 1 AS "group", g1 AS unit, count(*) AS n FROM audio_units GROUP BY encoder_id, g1""",
+        SELECT encoder_id, CAST("group" AS INTEGER) AS "group", unit, sum(n) AS n
+        FROM audio_unit_counts GROUP BY encoder_id, "group", unit""",
     "audio_unit_usage": """
         WITH h AS (SELECT encoder_id, "group", unit, n, n / sum(n) OVER (PARTITION BY encoder_id, "group") AS p
                    FROM audio_unit_histogram)
         SELECT encoder_id, "group", count(*) AS used_units, round(exp(-sum(p * ln(p))), 3) AS perplexity
         FROM h GROUP BY encoder_id, "group"
         ORDER BY encoder_id, "group" """,
+    # from the per-take sums (phase_stats), not from every frame of phase
     "phase_amplitude": """
-        SELECT speaker_id, encoder_id, ch AS channel, avg(amplitude[ch + 1]) AS mean_amplitude,
-               avg(frequency[ch + 1]) AS mean_frequency_hz, avg("offset"[ch + 1]) AS mean_offset
-        FROM phase, range({PHASE_CHANNELS}) AS c(ch) GROUP BY speaker_id, encoder_id, ch
-        ORDER BY speaker_id, encoder_id, channel""".format(PHASE_CHANNELS=PHASE_CHANNELS),
+        SELECT speaker_id, encoder_id, CAST(channel AS BIGINT) AS channel,
+               sum(amplitude_sum) / sum(frames) AS mean_amplitude,
+               sum(frequency_sum) / sum(frames) AS mean_frequency_hz, sum(offset_sum) / sum(frames) AS mean_offset
+        FROM phase_stats GROUP BY speaker_id, encoder_id, channel
+        ORDER BY speaker_id, encoder_id, channel""",
 }
 
 STATS_MACROS = (
@@ -109,6 +110,7 @@ def build_catalog(warehouse: Warehouse) -> None:
     if stored is not None and stored[0] == digest:
         return
     with_retry(lambda: transaction(con, lambda: _create_objects(con, digest)))
+    warehouse.backfill_summaries()  # a warehouse encoded before a summary table existed gets its rows once
 
 
 def _create_objects(con: duckdb.DuckDBPyConnection, digest: str) -> None:
@@ -157,11 +159,10 @@ def connect(warehouse: Warehouse, read_only: bool = True, snapshot: int | None =
     return con
 
 
-def query(warehouse: Warehouse, sql: str, snapshot: int | None = None, at: str | None = None) -> pa.Table:
-    """Run one SQL statement against the warehouse (read-only, now or at a past snapshot) as Arrow.
+def reader(warehouse: Warehouse, snapshot: int | None = None, at: str | None = None) -> duckdb.DuckDBPyConnection:
+    """This thread's read-only connection to the warehouse (now, or at a snapshot), with views and macros.
 
-    The read-only connection is kept for this thread (opening one costs ~0.2 s); each query still sees the
-    newest snapshot, or the one named.
+    Kept open (opening one costs ~0.2 s); every query on it still sees the newest snapshot, or the one named.
     """
     key = (warehouse.location, snapshot, at)
     cache = _THREAD.__dict__.setdefault("readers", {})
@@ -170,6 +171,12 @@ def query(warehouse: Warehouse, sql: str, snapshot: int | None = None, at: str |
         con = connect(warehouse, snapshot=snapshot, at=at)
         if add_macros(con):  # keep it only once the catalog (views, macros) is complete
             cache[key] = con
+    return con
+
+
+def query(warehouse: Warehouse, sql: str, snapshot: int | None = None, at: str | None = None) -> pa.Table:
+    """Run one SQL statement against the warehouse (read-only, now or at a past snapshot) as Arrow."""
+    con = reader(warehouse, snapshot, at)
     rel = con.sql(sql) if sql.strip() else None
     return rel.to_arrow_table() if rel is not None else pa.table({})  # statements without rows give None
 

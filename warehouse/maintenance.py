@@ -49,15 +49,26 @@ def compact(wh: Warehouse) -> None:
     with_retry(lambda: transaction(con, work))
 
 
-def maintain(wh: Warehouse, keep_days: float = 7.0) -> MaintenanceReport:
+# Files no snapshot needs any more are deleted only this long after they became unneeded, so a query that
+# started on a snapshot just expired (a reader session beside a scheduled ingest) still finds its files.
+FILE_GRACE_MINUTES = 15.0
+
+
+def _step(con, sql: str, params: list | None = None) -> None:
+    """One maintenance call in its own transaction, under the commit lock, retried on a conflict."""
+    with_retry(lambda: transaction(con, lambda: con.execute(sql, params or [])))
+
+
+def maintain(wh: Warehouse, keep_days: float = 7.0,
+             grace_minutes: float = FILE_GRACE_MINUTES) -> MaintenanceReport:
     """Merge small files and apply deletes, expire snapshots older than `keep_days` except protected ones,
-    and delete the files no snapshot needs."""
+    and delete the files no snapshot has needed for `grace_minutes`."""
     con = wh.connection()
     before = data_file_count(wh)
-    con.execute(f"CALL ducklake_flush_inlined_data('{ALIAS}')")
+    _step(con, f"CALL ducklake_flush_inlined_data('{ALIAS}')")
     # every file with deleted rows written anew without them (a replaced take), first
-    con.execute(f"CALL ducklake_rewrite_data_files('{ALIAS}', delete_threshold => 0.0)")
-    con.execute(f"CALL ducklake_merge_adjacent_files('{ALIAS}')")  # so that the rewritten ones merge too
+    _step(con, f"CALL ducklake_rewrite_data_files('{ALIAS}', delete_threshold => 0.0)")
+    _step(con, f"CALL ducklake_merge_adjacent_files('{ALIAS}')")  # so that the rewritten ones merge too
     protected = sorted({int(r[0]) for r in con.execute(
         "SELECT DISTINCT train_snapshot FROM encoders WHERE train_snapshot IS NOT NULL").fetchall()})
     newest = con.execute(f"SELECT max(snapshot_id) FROM ducklake_snapshots('{ALIAS}')").fetchone()[0]
@@ -67,6 +78,7 @@ def maintain(wh: Warehouse, keep_days: float = 7.0) -> MaintenanceReport:
         [float(keep_days)]).fetchall()]
     expire = [s for s in old if s not in protected and s != newest]
     if expire:
-        con.execute(f"CALL ducklake_expire_snapshots('{ALIAS}', versions => {expire})")
-    con.execute(f"CALL ducklake_cleanup_old_files('{ALIAS}', cleanup_all => true)")
+        _step(con, f"CALL ducklake_expire_snapshots('{ALIAS}', versions => {expire})")
+    _step(con, f"CALL ducklake_cleanup_old_files('{ALIAS}', older_than => "
+               "now() - to_microseconds(CAST(? * 60e6 AS BIGINT)))", [float(grace_minutes)])
     return MaintenanceReport(before, data_file_count(wh), expire, [p for p in protected if p in old])

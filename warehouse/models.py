@@ -116,9 +116,12 @@ def list_encoders(wh: Warehouse) -> list[EncoderRecord]:
     return sorted(out, key=lambda e: e.created_at)
 
 
-def find_encoder(wh: Warehouse, group_or_kind: str, encoder_id: str | None = None) -> EncoderRecord:
-    """The encoder with this id, or the newest of a kind (or of a --kind group such as 'audio')."""
-    encoders = list_encoders(wh)
+def find_encoder(wh: Warehouse, group_or_kind: str, encoder_id: str | None = None,
+                 encoders: list[EncoderRecord] | None = None) -> EncoderRecord:
+    """The encoder with this id, or the newest of a kind (or of a --kind group such as 'audio').
+
+    `encoders`: the warehouse's list, when the caller has read it already."""
+    encoders = list_encoders(wh) if encoders is None else encoders
     if encoder_id:
         match = [e for e in encoders if e.encoder_id == encoder_id]
         if not match:

@@ -14,8 +14,8 @@ from pipeline.contract import (
     WINDOW_SECONDS,
 )
 from pipeline.search.qpgesture import PHASE_VALUES, MatchingDatabase
-from warehouse.catalog import connect
-from warehouse.models import EncoderRecord, find_encoder
+from warehouse.catalog import reader
+from warehouse.models import EncoderRecord, find_encoder, list_encoders
 from warehouse.store import Warehouse
 
 
@@ -50,15 +50,17 @@ def choose_encoders(wh: Warehouse, encoder_ids: dict[str, str] | None = None,
                     use_text: bool = True) -> DatabaseEncoders:
     """The newest encoder of each kind unless named."""
     ids = encoder_ids or {}
+    known = list_encoders(wh)  # read once, looked up four times
     text = None
     if use_text:
         try:
-            text = find_encoder(wh, "text", ids.get("text"))
+            text = find_encoder(wh, "text", ids.get("text"), known)
         except ValueError:
             if ids.get("text"):
                 raise
-    return DatabaseEncoders(find_encoder(wh, "gesture", ids.get("gesture")), find_encoder(wh, "phase", ids.get("phase")),
-                            find_encoder(wh, "audio", ids.get("audio")), text)
+    return DatabaseEncoders(find_encoder(wh, "gesture", ids.get("gesture"), known),
+                            find_encoder(wh, "phase", ids.get("phase"), known),
+                            find_encoder(wh, "audio", ids.get("audio"), known), text)
 
 
 _WINDOWS_SQL = """
@@ -76,7 +78,7 @@ def load_matching_database(wh: Warehouse, speakers: list[int], split: str = "tra
     """Every complete non-overlapping 240-frame window of the chosen speakers' split, as search arrays."""
     enc = encoders or choose_encoders(wh)
     ids = enc.ids()
-    con = connect(wh)
+    con = reader(wh)  # this thread's open read-only connection: no attach per load
     try:
         con.execute(_WINDOWS_SQL, {"speakers": [int(s) for s in speakers], "split": split})
         windows = con.sql("SELECT take_id, win, emotion FROM db_windows ORDER BY take_id, win").fetchnumpy()
@@ -101,7 +103,7 @@ def load_matching_database(wh: Warehouse, speakers: list[int], split: str = "tra
                        "AND list_contains($speakers, speaker_id) GROUP BY code",
                        params={"e": ids["gesture"], "speakers": [int(s) for s in speakers]}).fetchnumpy()
     finally:
-        con.close()
+        con.execute("DROP TABLE IF EXISTS db_windows")
     n_codes = int(enc.gesture.n_codes)
     frequency = np.zeros(n_codes, np.float64)
     frequency[np.asarray(freq["code"], int)] = np.asarray(freq["n"], np.float64)

@@ -13,9 +13,10 @@ import duckdb
 import pyarrow as pa
 
 from schemas import TABLES, table_spec
-from schemas.tables import DERIVED_TABLES
+from schemas.tables import DERIVED_TABLES, SUMMARY_TABLES
 from warehouse.lake import Replace, commit, connect_lake
 from warehouse.location import LakeLocation, read_lake_file, write_lake_file
+from warehouse.summaries import summaries_of
 
 PER_TAKE_TABLES = tuple(n for n, t in TABLES.items() if t.per_take)
 # The column that names one stored object of each global table: writing it again replaces it.
@@ -118,7 +119,8 @@ class Warehouse:
                            else self._rows(name, table_spec(name).schema.empty_table(), speaker_id),
                            "take_id = ?", (take_id,)) for name in PER_TAKE_TABLES]
         changes += [Replace(name, self._rows(name, table_spec(name).schema.empty_table(), speaker_id),
-                            "take_id = ? AND take_commit_id <> ?", (take_id, commit_id)) for name in DERIVED_TABLES]
+                            "take_id = ? AND take_commit_id <> ?", (take_id, commit_id))
+                    for name in (*DERIVED_TABLES, *SUMMARY_TABLES)]
         if skeleton is not None and not self._has_skeleton(skeleton[0]):  # content-addressed: stored once
             skeleton_id, rows = skeleton
             changes.insert(0, Replace("skeletons", self._rows("skeletons", rows, speaker_id),
@@ -142,13 +144,32 @@ class Warehouse:
                    for t in tables)
 
     def commit_derived(self, speaker_id: int, take_id: str, encoder_id: str, tables: dict[str, pa.Table]) -> int:
-        """Store an encoder's rows of one take in all its tables in one transaction, replacing earlier ones."""
+        """Store an encoder's rows of one take in all its tables, and their summaries, in one transaction,
+        replacing earlier ones."""
         for name in tables:
-            if table_spec(name).layout != "derived":
-                raise ValueError(f"{name} is not a derived table")
+            if table_spec(name).layout != "derived" or table_spec(name).summary_of:
+                raise ValueError(f"{name} is not a derived table an encoder writes")
+        tables = {**tables, **summaries_of(tables)}
         changes = [Replace(name, self._rows(name, rows, speaker_id), "take_id = ? AND encoder_id = ?",
                            (take_id, encoder_id)) for name, rows in tables.items()]
         return self._commit(changes, f"encode {take_id} {encoder_id}")
+
+    def backfill_summaries(self) -> int:
+        """Summaries for derived rows stored before their summary table existed; returns the takes done."""
+        con, done = self.connection(), 0
+        for name in SUMMARY_TABLES:
+            source = table_spec(name).summary_of
+            missing = con.execute(
+                f'SELECT DISTINCT take_id, encoder_id, speaker_id FROM "{source}" s WHERE NOT EXISTS '
+                f'(SELECT 1 FROM "{name}" x WHERE x.take_id = s.take_id AND x.encoder_id = s.encoder_id)').fetchall()
+            for take_id, encoder_id, speaker_id in missing:  # once per older take: a migration, not a hot path
+                rows = con.execute(f'SELECT * EXCLUDE (speaker_id) FROM "{source}" WHERE take_id = ? '
+                                   "AND encoder_id = ?", [take_id, encoder_id]).to_arrow_table()
+                summary = summaries_of({source: rows.cast(table_spec(source).schema)})[name]
+                self._commit([Replace(name, self._rows(name, summary, speaker_id), "take_id = ? AND encoder_id = ?",
+                                      (take_id, encoder_id))], f"summary {name} {take_id} {encoder_id}")
+                done += 1
+        return done
 
     def write_global(self, table: str, name: str, rows: pa.Table, speaker_id: int | None = None) -> int:
         """Store rows of a table that belongs to no take, replacing the object `name` (its key value)."""

@@ -8,7 +8,7 @@ from gesturedb.cli.common import add_warehouse_option, at_least, existing_wareho
 
 DESCRIPTION = ("Compact the warehouse: merge the small Parquet files that many small commits leave, expire "
                "snapshots older than --keep-days (never one that an encoders row was trained on, nor the newest), "
-               "and delete the data files that no remaining snapshot needs.")
+               "and delete the data files that no remaining snapshot has needed for --grace-minutes.")
 
 
 def add_parser(subparsers, command: str | None = None) -> None:
@@ -18,6 +18,9 @@ def add_parser(subparsers, command: str | None = None) -> None:
     add_warehouse_option(p)
     p.add_argument("--keep-days", type=float, default=7.0,
                    help="keep every snapshot younger than this many days (default: 7; 0 keeps only protected ones)")
+    p.add_argument("--grace-minutes", type=float,
+                   help="delete an unneeded file only this long after it became unneeded, so queries already "
+                        "reading an expired snapshot finish (default: 15)")
     p.set_defaults(run=run)
 
 
@@ -26,6 +29,8 @@ def run(args: argparse.Namespace) -> int:
     from warehouse.maintenance import maintain
 
     at_least("--keep-days", args.keep_days, 0)
-    report = maintain(existing_warehouse(args.warehouse), keep_days=args.keep_days)
+    at_least("--grace-minutes", args.grace_minutes, 0)
+    grace = {} if args.grace_minutes is None else {"grace_minutes": args.grace_minutes}
+    report = maintain(existing_warehouse(args.warehouse), keep_days=args.keep_days, **grace)
     print(report.line)
     return 0

@@ -35,7 +35,7 @@ def _run(bench: str, shared: Path, tmp_path: Path) -> tuple[dict, str]:
 
 def test_the_benchmarks_are_the_ones_listed_here():
     # A new bench must support --quick too: this list makes adding one without it a visible decision.
-    assert BENCHES == ["encoders.py", "ingest.py", "parse_bvh.py", "search.py"]
+    assert BENCHES == ["encoders.py", "ingest.py", "parse_bvh.py", "scale.py", "search.py"]
 
 
 @pytest.mark.parametrize("bench", BENCHES)

@@ -78,6 +78,16 @@ CASES = [
     ("maintain", ["maintain", "--warehouse", "{empty}", "--keep-days", "-1"], ["--keep-days", "not -1"]),
     ("maintain", ["maintain", "--warehouse", "{file}"], ["{file}"]),
     ("train", ["train", "--warehouse", "{empty}", "--snapshot", "99999"], ["snapshot 99999"]),
+    ("ingest", ["ingest", "{tmp}", "--warehouse", "{tmp}/wh", "--runner", "dask-local:0"],
+     ["--runner 'dask-local:0'", "dask://HOST:PORT"]),
+    ("encode", ["encode", "--warehouse", "{encoded}", "--runner", "processes"], ["--runner 'processes'"]),
+    ("ingest", ["ingest", "{tmp}", "--warehouse", "{tmp}/wh", "--catalog", "mysql://db/x"],
+     ["--catalog 'mysql://db/x'", "postgresql://"]),
+    ("ingest", ["ingest", "{tmp}", "--warehouse", "{tmp}/wh", "--catalog", "postgresql://me:pw@db:5432"],
+     ["names no database", "me:***@db"]),
+    ("demo", ["demo", "--warehouse", "{tmp}/demo", "--data", "s3:///prefix"], ["names no bucket"]),
+    ("ingest", ["ingest", "{tmp}", "--warehouse", "{empty}", "--data", "s3://bucket/x"],
+     ["{empty}", "leave them out, or give a new --warehouse"]),
 ]
 
 

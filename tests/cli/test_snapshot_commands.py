@@ -33,6 +33,12 @@ def test_snapshots_name_the_runs_and_sql_reads_each_one(two_ingests, capsys):
     assert set(ingests) == {"2_scott_0_1_1", "10_kieks_0_9_9"}
     first = ingests["2_scott_0_1_1"]
     assert ingests["10_kieks_0_9_9"] > first
+    # each take's snapshot names its own ingest run, which the runs table lists as an ingest
+    by_id = {s["snapshot_id"]: s for s in snaps}
+    runs = {by_id[i]["run_id"] for i in ingests.values()}
+    assert len(runs) == 2 and None not in runs and {by_id[i]["flow"] for i in ingests.values()} == {"ingest"}
+    listed = _json(capsys, ["sql", "--warehouse", wh, "--format", "json", "SELECT run_id, flow FROM runs"])
+    assert {r["run_id"] for r in listed} == runs
     then = _json(capsys, ["sql", "--warehouse", wh, "--format", "json", "--snapshot", str(first),
                           "SELECT take_id FROM takes ORDER BY 1"])
     now = _json(capsys, ["sql", "--warehouse", wh, "--format", "json", "SELECT take_id FROM takes ORDER BY 1"])

@@ -122,3 +122,10 @@ def test_an_ingest_compacts_what_it_wrote_and_maintains_when_asked(tmp_path, pre
     assert _files(wh, "poses") == 1  # the replaced take's rows rewritten away, the rest kept
     assert query(wh, "SELECT count(*) FROM poses").column(0)[0].as_py() == sum(
         round(t.duration_s * 60) for t in takes)
+    # the files only expired snapshots used stay on disk for a grace period (a query may still read them)
+    on_disk = {p.name for p in (tmp_path / "wh" / "data").rglob("*.parquet")}
+    current = set(query(wh, "SELECT data_file FROM ducklake_list_files('lake', 'poses')").column(0).to_pylist())
+    assert len(on_disk) > len(current) and {Path(f).name for f in current} <= on_disk
+    maintain(wh, keep_days=0, grace_minutes=0)
+    kept = {p.name for p in (tmp_path / "wh" / "data" / "main" / "poses").rglob("*.parquet")}
+    assert kept == {Path(f).name for f in current}

@@ -280,7 +280,8 @@ def test_empty_tables_have_typed_views(tmp_path):
                                                                           if spec.partition else [])
         described = [(row[0], row[1]) for row in con.sql(f"DESCRIBE {name}").fetchall()]
         assert described == expected, name
-        assert con.sql(f"SELECT count(*) FROM {name}").fetchall() == [(0,)], name
+        # no data, but the one row that exclusive commits bump (it starts at 0)
+        assert con.sql(f"SELECT count(*) FROM {name}").fetchall() == [(int(name == "commit_lock"),)], name
         comment = con.execute("SELECT comment FROM duckdb_tables() WHERE database_name = 'lake' AND table_name = ?",
                               [name]).fetchone()[0]
         assert comment == f"{spec.doc} (schema v{spec.version})", name
@@ -290,6 +291,7 @@ def test_empty_tables_have_typed_views(tmp_path):
         assert con.sql(f"SELECT count(*) FROM {view}").fetchall() == [(0,)], view
         types = [r[1] for r in con.sql(f"DESCRIBE {view}").fetchall()]
         assert types and '"NULL"' not in types and "NULL" not in types, (view, types)
+    assert con.sql("SELECT n FROM commit_lock").fetchall() == [(0,)]
     versions = dict(con.sql("SELECT table_name, version FROM schema_versions").fetchall())
     assert versions == {n: s.version for n, s in TABLES.items()}
     con.close()
