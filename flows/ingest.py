@@ -111,6 +111,21 @@ def _failed_before(wh: Warehouse) -> dict[str, str]:
     return latest
 
 
+def _collect(futures: list, sources: list[TakeSource], wh: Warehouse, quiet: bool) -> list[TakeOutcome]:
+    """Every take's outcome as its task finishes, with a progress line; a task that raised is recorded."""
+    by_future, outcomes = dict(zip(futures, sources)), []
+    for i, fut in enumerate(as_completed(futures), 1):
+        result = fut.result(raise_on_failure=False)
+        if isinstance(result, BaseException):
+            src = by_future[fut]
+            wh.record_errors(src.speaker_id, src.take_id, error_table(_error_rows(src, result, "error", None)))
+            result = TakeOutcome(src.take_id, "failed", f"{type(result).__name__}: {result}")
+        outcomes.append(result)
+        if not quiet:
+            print(_progress_line(i, len(futures), result), file=sys.stderr, flush=True)
+    return outcomes
+
+
 def _progress_line(i: int, n: int, o: TakeOutcome) -> str:
     width = len(str(n))
     detail = (f"{o.source_frames} -> {o.n_frames} frames" if o.status == "ok" else o.message)
@@ -137,16 +152,7 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
     failed_before = {} if retry_failed else _failed_before(wh)
     futures = list(ingest_take.map(sources, unmapped(wh), unmapped(options),
                                    unmapped(committed), unmapped(failed_before))) if sources else []
-    by_future = dict(zip(futures, sources))
-    for i, fut in enumerate(as_completed(futures), 1):
-        result = fut.result(raise_on_failure=False)
-        if isinstance(result, BaseException):
-            src = by_future[fut]
-            wh.record_errors(src.speaker_id, src.take_id, error_table(_error_rows(src, result, "error", None)))
-            result = TakeOutcome(src.take_id, "failed", f"{type(result).__name__}: {result}")
-        summary.outcomes.append(result)
-        if not quiet:
-            print(_progress_line(i, len(futures), result), file=sys.stderr, flush=True)
+    summary.outcomes = _collect(futures, sources, wh, quiet)
     summary.outcomes.sort(key=lambda o: o.take_id)
     if summary.count("ok") or summary.count("failed"):
         compact(wh)  # readers of the views stay fast without anyone running maintain

@@ -99,18 +99,16 @@ def load_matching_database(wh: Warehouse, speakers: list[int], split: str = "tra
             text = np.zeros((n, CODES_PER_WINDOW, TEXT_DIM), np.float32)
         sig = con.sql("SELECT signature FROM code_signatures WHERE encoder_id = $e ORDER BY code",
                       params={"e": ids["gesture"]}).to_arrow_table()
-        freq = con.sql("SELECT code, count(*) AS n FROM gesture_codes WHERE encoder_id = $e "
-                       "AND list_contains($speakers, speaker_id) GROUP BY code",
-                       params={"e": ids["gesture"], "speakers": [int(s) for s in speakers]}).fetchnumpy()
     finally:
         con.execute("DROP TABLE IF EXISTS db_windows")
     n_codes = int(enc.gesture.n_codes)
-    frequency = np.zeros(n_codes, np.float64)
-    frequency[np.asarray(freq["code"], int)] = np.asarray(freq["n"], np.float64)
-    frequency /= max(frequency.sum(), 1.0)
+    code_array = codes.column("code").to_numpy().astype(np.int16).reshape(n, CODES_PER_WINDOW)
+    # Rarity counts the codes of the database itself (its split's windows), as the released code counts the
+    # training codes: the held-out takes of the speaker never weigh in.
+    frequency = np.bincount(code_array.ravel(), minlength=n_codes).astype(np.float64) / code_array.size
     phase16 = np.concatenate([_fixed(phase.column("phase")), _fixed(phase.column("amplitude"))], axis=1)
     db = MatchingDatabase(
-        codes=codes.column("code").to_numpy().astype(np.int16).reshape(n, CODES_PER_WINDOW),
+        codes=code_array,
         audio_units=np.stack([units.column("g0").to_numpy(), units.column("g1").to_numpy()], -1)
         .astype(np.int16).reshape(n, STEPS_PER_WINDOW, AUDIO_GROUPS),
         text=text, phase=phase16.reshape(n, FRAMES_PER_WINDOW, PHASE_VALUES).astype(np.float32),

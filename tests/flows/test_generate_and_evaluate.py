@@ -33,6 +33,14 @@ def test_database_windows_come_from_the_train_split(held_out):
                    f"'{ids['gesture']}' ORDER BY code_index LIMIT 60")
     assert db.codes[:2].ravel().tolist() == [r["code"] for r in first]
     assert db.signatures.shape[1] == 135 and db.code_frequency.sum() == pytest.approx(1.0)
+    # Rarity counts the train windows' codes only (the released code counts training codes): the 20 s train
+    # takes give 5 windows x 30 codes each (their last 0.x s is no window); the test take adds nothing.
+    train = _q(wh, f"SELECT code, count(*) AS n FROM gesture_codes WHERE encoder_id = '{ids['gesture']}' "
+                   "AND take_id IN ('2_scott_0_9_9', '2_scott_0_10_10') AND code_index < 150 GROUP BY code")
+    expected = np.zeros_like(db.code_frequency)
+    for r in train:
+        expected[r["code"]] = r["n"] / 300
+    assert db.code_frequency == pytest.approx(expected)
 
 
 def test_generate_writes_a_full_skeleton_bvh_and_records_it(held_out, tmp_path):
