@@ -38,7 +38,11 @@ def test_the_benchmarks_are_the_ones_listed_here():
     assert BENCHES == ["encoders.py", "ingest.py", "parse_bvh.py", "scale.py", "search.py"]
 
 
-@pytest.mark.parametrize("bench", BENCHES)
+# scale.py synthesises every take and reads nothing from ../shared: one run (without it) covers it
+READS_SHARED = [b for b in BENCHES if b != "scale.py"]
+
+
+@pytest.mark.parametrize("bench", READS_SHARED)
 def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path):
     summary, out = _run(bench, shared_dir, tmp_path)
     if bench == "parse_bvh.py":
