@@ -27,11 +27,6 @@ class RunnerSpec:
     def is_dask(self) -> bool:
         return self.kind != "threads"
 
-    def __str__(self) -> str:
-        if self.kind == "dask":
-            return self.address.replace("tcp://", "dask://")
-        return f"dask-local:{self.workers}" if self.kind == "dask-local" else "threads"
-
 
 def parse_runner(text: str, workers: int = 0) -> RunnerSpec:
     """A RunnerSpec from `--runner` (and `--workers` for the thread pool); ValueError names the forms."""

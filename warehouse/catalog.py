@@ -13,6 +13,7 @@ import pyarrow as pa
 
 from schemas import TABLES
 from warehouse.lake import ALIAS, ensure_tables, transaction, with_retry
+from warehouse.location import sql_quote
 from warehouse.store import Warehouse
 
 # Ready-made views for the questions users ask first; documented in the README.
@@ -116,9 +117,9 @@ def build_catalog(warehouse: Warehouse) -> None:
 def _create_objects(con: duckdb.DuckDBPyConnection, digest: str) -> None:
     ensure_tables(con)  # a new schema version's columns: ALTER TABLE ... ADD COLUMN
     for name, spec in TABLES.items():
-        con.execute(f"COMMENT ON TABLE {ALIAS}.\"{name}\" IS '{_quote(f'{spec.doc} (schema v{spec.version})')}'")
+        con.execute(f"COMMENT ON TABLE {ALIAS}.\"{name}\" IS '{sql_quote(f'{spec.doc} (schema v{spec.version})')}'")
         for col, _, doc in spec.columns:
-            con.execute(f"COMMENT ON COLUMN {ALIAS}.\"{name}\".\"{col}\" IS '{_quote(doc)}'")
+            con.execute(f"COMMENT ON COLUMN {ALIAS}.\"{name}\".\"{col}\" IS '{sql_quote(doc)}'")
     for name, sql in {**SUMMARY_VIEWS, **STATS_VIEWS}.items():
         con.execute(f"CREATE OR REPLACE VIEW {ALIAS}.{name} AS {sql}")
     con.execute(f"CREATE OR REPLACE TABLE {ALIAS}.schema_versions (table_name VARCHAR, version INTEGER, doc VARCHAR)")
@@ -179,7 +180,3 @@ def query(warehouse: Warehouse, sql: str, snapshot: int | None = None, at: str |
     con = reader(warehouse, snapshot, at)
     rel = con.sql(sql) if sql.strip() else None
     return rel.to_arrow_table() if rel is not None else pa.table({})  # statements without rows give None
-
-
-def _quote(s: str) -> str:
-    return s.replace("'", "''")

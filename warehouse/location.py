@@ -148,12 +148,12 @@ class S3Settings:
 
     def duckdb_secret(self) -> str:
         """CREATE SECRET for httpfs; an endpoint means an S3-compatible store: path-style URLs."""
-        parts = ["TYPE s3", f"REGION '{_q(self.region)}'"]
+        parts = ["TYPE s3", f"REGION '{sql_quote(self.region)}'"]
         if self.key_id:
-            parts += [f"KEY_ID '{_q(self.key_id)}'", f"SECRET '{_q(self.secret or '')}'"]
+            parts += [f"KEY_ID '{sql_quote(self.key_id)}'", f"SECRET '{sql_quote(self.secret or '')}'"]
         if self.endpoint_url:
             url = urlsplit(self.endpoint_url)
-            parts += [f"ENDPOINT '{_q(url.netloc)}'", "URL_STYLE 'path'",
+            parts += [f"ENDPOINT '{sql_quote(url.netloc)}'", "URL_STYLE 'path'",
                       f"USE_SSL {'true' if url.scheme == 'https' else 'false'}"]
         return f"CREATE OR REPLACE SECRET gesturedb_s3 ({', '.join(parts)})"
 
@@ -167,5 +167,6 @@ class S3Settings:
         return options
 
 
-def _q(text: str) -> str:
+def sql_quote(text: str) -> str:
+    """Text for inside a single-quoted SQL string."""
     return text.replace("'", "''")
