@@ -6,8 +6,10 @@ vectorised `search` (best of several runs), the slow reference (tests/search/ref
 the same run, and the search as the database grows 1x, 4x, 16x. The reference takes seconds per
 step at this size, so unless --reference-budget allows the whole query it runs the first few
 steps only and is extrapolated linearly in steps (said so in the output); its codes are checked
-against the fast search's first steps. Last line: one JSON object (its query_24s_* keys hold the
---query-seconds query's times).
+against the fast search's first steps. It also counts, per tie rule (SearchOptions.tie_rank) and for
+all released options at once, how many of the query's steps a tie rule decided (pipeline.search.ties,
+over the full search and the audio-only ablation). Last line: one JSON object (its query_24s_* keys
+hold the --query-seconds query's times).
 
     .venv/bin/python bench/search.py [--repeats 7] [--scales 1 4 16] [--reference-budget 60]
                                      [--windows 2250] [--query-seconds 24] [--quick]
@@ -33,6 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository r
 
 from pipeline.demo.synthetic_search import synthetic_database, synthetic_query  # noqa: E402
 from pipeline.search import qpgesture as S  # noqa: E402
+from pipeline.search.options import TIE_RULES  # noqa: E402
+from pipeline.search.ties import tie_summary  # noqa: E402
 from tests.search.reference import reference_search  # noqa: E402
 
 BEAT_SPEAKER_WINDOWS = 2250
@@ -75,6 +79,22 @@ def _reference(db: S.MatchingDatabase, query: S.SearchQuery, fast: S.SearchResul
             "agrees": agree}
 
 
+def _tie_statistics(db: S.MatchingDatabase, query: S.SearchQuery, repeats: int) -> dict:
+    """Per tie rule, and for all released options: steps a tie decided, full and audio-only, and the time."""
+    out = {}
+    runs = {rule: S.SearchOptions(tie_rank=rule) for rule in TIE_RULES}
+    runs["released"] = S.SearchOptions.released()
+    for name, options in runs.items():
+        times, full = _timed(lambda options=options: S.search(db, query, options), max(2, repeats // 3))
+        audio = S.search(db, query, replace(options, mode="audio_only"))
+        f, a = tie_summary(full), tie_summary(audio)
+        print(f"{name:>8}: full: {f.line()}; audio_only: {a.decided}/{a.steps} steps; best {min(times) * 1000:.1f} ms")
+        out[name] = {"full_decided": f.decided, "full_steps": f.steps, "audio_tied": f.audio_tied,
+                     "text_tied": f.text_tied, "audio_only_decided": a.decided, "audio_only_steps": a.steps,
+                     "seconds": round(min(times), 4)}
+    return out
+
+
 def main() -> None:
     """Run the benchmark and print its lines and the JSON summary."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -111,9 +131,10 @@ def main() -> None:
           f"{'meets' if best < 0.25 else 'misses'} the 0.25 s goal")
     modes = {}
     for mode in ("audio_only", "no_phase", "random"):
-        t, _ = _timed(lambda: S.search(db, query, S.SearchOptions(mode=mode)), max(3, args.repeats // 2))
+        t, _ = _timed(lambda mode=mode: S.search(db, query, S.SearchOptions(mode=mode)), max(3, args.repeats // 2))
         modes[mode] = min(t)
     print("other modes (best): " + ", ".join(f"{m} {t * 1000:.1f} ms" for m, t in modes.items()))
+    ties = _tie_statistics(db, query, args.repeats)
 
     ref = _reference(db, query, fast, n_steps, args.reference_budget)
     how = (f"extrapolated from its first {ref['steps_run']} of {n_steps} steps" if ref["extrapolated"]
@@ -145,6 +166,7 @@ def main() -> None:
         "reference_agrees": ref["agrees"],
         "scaling_seconds": {k: round(v, 4) for k, v in scaling.items()},
         "mode_seconds": {k: round(v, 4) for k, v in modes.items()},
+        "ties": ties,
         "db_windows": db.n_windows, "query_codes": query.n_codes, "steps": n_steps,
         "levenshtein_backend": "rapidfuzz" if S._rf_process is not None else "numpy",
         "load_average": [round(load_before[0], 2), round(load_after[0], 2)],

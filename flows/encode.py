@@ -14,7 +14,7 @@ from prefect.task_runners import ThreadPoolTaskRunner
 
 import flows.settings  # noqa: F401  (environment first)
 from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner, workers_reach_this_prefect
-from pipeline.encoders.registry import check_kind_names, encoder_kind, groups
+from pipeline.encoders.registry import check_kind_names, encoder_kind, groups, kinds_of_group
 from warehouse.features import TakeInfo, encoder_input, list_takes
 from warehouse.maintenance import compact
 from warehouse.models import LoadedEncoder, find_encoder, load_encoder
@@ -32,6 +32,12 @@ def encode_tables(wh: Warehouse, enc: LoadedEncoder, take: TakeInfo) -> dict:
 
 def _group(name: str) -> str:
     return name if name in groups() else encoder_kind(name).group
+
+
+def _writes_tables(name: str) -> bool:
+    """Whether a group or kind name has a kind that writes per-take tables."""
+    kinds = kinds_of_group(name) if name in groups() else [encoder_kind(name)]
+    return any(k.tables for k in kinds)
 
 
 @dataclass
@@ -89,7 +95,8 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     wh = Warehouse(warehouse).for_run(current_run_id())
-    names = check_kind_names(kinds)
+    # kinds that write no per-take table (the FGD autoencoder) have nothing to encode
+    names = [n for n in check_kind_names(kinds) if _writes_tables(n)]
     named = {encoder_kind(find_encoder(wh, "", e).kind).group: e for e in (encoder_ids or [])}
     summary = EncodeSummary()
     takes = list_takes(wh, speakers)

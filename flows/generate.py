@@ -15,12 +15,15 @@ from pipeline.beat.take import Skeleton
 from pipeline.contract import (
     CODES_PER_WINDOW,
     FPS,
+    FRAMES_PER_CODE,
     SAMPLE_RATE,
     codes_for_seconds,
     frames_for_seconds,
 )
 from pipeline.encoders.registry import EncoderInput
+from pipeline.search.options import RELEASED
 from pipeline.search.qpgesture import SearchOptions, SearchQuery, SearchResult, search
+from pipeline.search.ties import tie_summary
 from warehouse.models import LoadedEncoder, load_encoder
 from warehouse.search_db import (
     DatabaseEncoders,
@@ -102,6 +105,9 @@ class GenerateRequest:
     substitutions: dict[int, int] = field(default_factory=dict)
     seed: int = 0
     encoder_ids: dict[str, str] = field(default_factory=dict)  # group -> encoder_id; default newest
+    tie_rank: str | None = None  # None: 'min', or 'argsort' with `released`
+    released: bool = False  # every released-code behaviour (SearchOptions.released)
+    switches: dict[str, str] = field(default_factory=dict)  # single released switches, e.g. {"step_grid": ...}
 
 
 @dataclass
@@ -120,10 +126,31 @@ class Generation:
 
 
 def make_options(loaded: LoadedDatabase, mode: str = "full", exclude_takes=(), exclude_emotions=(),
-                 substitutions: dict[int, int] | None = None, seed: int = 0) -> SearchOptions:
-    """Search options with a control mask built from take ids and emotions."""
+                 substitutions: dict[int, int] | None = None, seed: int = 0, tie_rank: str | None = None,
+                 released: bool = False, switches: dict[str, str] | None = None) -> SearchOptions:
+    """Search options with a control mask built from take ids and emotions, and the chosen released behaviours."""
+    unknown = set(switches or {}) - set(RELEASED)
+    if unknown:
+        raise ValueError(f"unknown search switches {sorted(unknown)}; choose from {sorted(RELEASED)}")
     mask = ~(np.isin(loaded.window_take, list(exclude_takes)) | np.isin(loaded.window_emotion, list(exclude_emotions)))
-    return SearchOptions(mode=mode, window_mask=mask, substitutions=dict(substitutions or {}), seed=seed)
+    chosen = {**(RELEASED if released else {}), **(switches or {})}
+    if tie_rank is not None:
+        chosen["tie_rank"] = tie_rank
+    return SearchOptions(mode=mode, window_mask=mask, substitutions=dict(substitutions or {}), seed=seed, **chosen)
+
+
+def search_notes(result: SearchResult, mode: str, n_query_codes: int) -> list[str]:
+    """What a generation should say about its search: what it ran as, a dropped tail, the tie statistics."""
+    notes = []
+    if result.ran_as != mode:
+        why = " (no query text: no TextGrid, or no text encoder)" if result.ran_as.startswith("audio_only") else ""
+        notes.append(f"mode {mode} ran as {result.ran_as}{why}")
+    if len(result.codes) < n_query_codes:
+        notes.append(f"tail='drop' (released): {n_query_codes - len(result.codes)} codes after the last whole "
+                     "4 s window were not generated")
+    if result.ran_as != "random":
+        notes.append(tie_summary(result).line())
+    return notes
 
 
 def run_search(loaded: LoadedDatabase, models: QueryEncoders, audio: np.ndarray, words, options: SearchOptions,
@@ -133,7 +160,8 @@ def run_search(loaded: LoadedDatabase, models: QueryEncoders, audio: np.ndarray,
     t0 = time.perf_counter()
     result = search(loaded.db, query, options)
     seconds = time.perf_counter() - t0
-    n_frames = frames_for_seconds(len(audio) / SAMPLE_RATE)
+    # a tail the search dropped (tail='drop') is not generated: the motion ends with the last code
+    n_frames = min(frames_for_seconds(len(audio) / SAMPLE_RATE), len(result.codes) * FRAMES_PER_CODE)
     return (result, *codes_to_motion(models, result.codes, skeleton, n_frames), seconds)
 
 
@@ -153,7 +181,8 @@ def generate(warehouse: str | Path, request: GenerateRequest, quiet: bool = Fals
     load_s = time.perf_counter() - t0
     audio = load_audio(r.audio).samples
     words = word_intervals(read_textgrid(r.textgrid)) if r.textgrid else None
-    options = make_options(loaded, r.mode, r.exclude_takes, r.exclude_emotions, r.substitutions, r.seed)
+    options = make_options(loaded, r.mode, r.exclude_takes, r.exclude_emotions, r.substitutions, r.seed,
+                           r.tie_rank, r.released, r.switches)
     skeleton = speaker_skeleton(wh, r.speaker)
     result, _, motion, search_s = run_search(loaded, models, audio, words, options, skeleton)
     n_frames = len(motion)
@@ -164,7 +193,8 @@ def generate(warehouse: str | Path, request: GenerateRequest, quiet: bool = Fals
                  for w, p in zip(result.window, result.position)]
     params = {"mode": r.mode, "exclude_takes": list(r.exclude_takes), "exclude_emotions": list(r.exclude_emotions),
               "substitutions": {str(k): int(v) for k, v in r.substitutions.items()}, "seed": r.seed,
-              "step_codes": options.step_codes, "rarity_weight": options.rarity_weight, "speaker": r.speaker}
+              "step_codes": options.step_codes, "rarity_weight": options.rarity_weight, "speaker": r.speaker,
+              "released": r.released, **{name: getattr(options, name) for name in RELEASED}, "ran_as": result.ran_as}
     audio_sha = sha256_file(r.audio)
     tg_sha = sha256_file(r.textgrid) if r.textgrid else None
     ids = enc.ids()
@@ -180,6 +210,8 @@ def generate(warehouse: str | Path, request: GenerateRequest, quiet: bool = Fals
         "step_choice": [str(c) for c in result.step_choice], "output_bvh": str(r.out) if r.out else None,
         "n_frames": n_frames, "search_seconds": search_s})
     if not quiet:
+        for note in search_notes(result, r.mode, codes_for_seconds(len(audio) / SAMPLE_RATE)):
+            print(f"generate: {note}", file=sys.stderr)
         print(f"generate: {len(result.codes)} codes ({n_frames} frames) for {len(audio) / SAMPLE_RATE:.1f} s of speech "
               f"from {loaded.db.n_windows} windows of speaker {r.speaker}; database and models loaded in "
               f"{load_s:.1f} s, search {search_s * 1000:.0f} ms" + (f" -> {r.out}" if r.out else ""), file=sys.stderr)

@@ -33,9 +33,12 @@ def train_encoder(wh: Warehouse, name: str, request: TrainRequest, split: str, s
 
     torch.set_num_threads(max(1, os.cpu_count() or 1))  # one model at a time: each uses every core
     kind = kind_for_training(name, request)
-    data = training_set(wh, kind.trains_on, split, speakers, snapshot) if kind.trains_on else None
+    data = training_set(wh, kind.trains_on, split, speakers, snapshot) if kind.needs_training_data(request) else None
     t0 = time.perf_counter()
     fitted = kind.fit(data, request)
+    ignored = sorted(set(request.options) - set(fitted.config))
+    if ignored:  # a kind that builds its config without apply_options must not drop the user's choice
+        raise ValueError(f"encoder kind {kind.name} has no config option {', '.join(ignored)}")
     seconds = time.perf_counter() - t0
     encoder_id = encoder_id_for(kind.name, *fitted.identity)
     record = EncoderRecord(
@@ -56,14 +59,19 @@ def train_encoder(wh: Warehouse, name: str, request: TrainRequest, split: str, s
 def train(warehouse: str, kinds: list[str] | None = None, profile: str = "small", split: str = "train",
           speakers: list[int] | None = None, steps: int | None = None, seed: int = 0,
           checkpoints: dict[str, str] | None = None, trust_checkpoint: bool = False,
-          snapshot: int | None = None, quiet: bool = False) -> dict[str, str]:
+          snapshot: int | None = None, options: dict[str, str] | None = None,
+          quiet: bool = False) -> dict[str, str]:
     """Train or register encoders on one split; returns each name (group or kind) -> encoder_id.
 
     `kinds` are groups (gesture, phase, audio, text) or kind names; `checkpoints` maps one of them to a
     pretrained file to register instead of training (e.g. {"audio": "vq-wav2vec.pt"}). `snapshot` trains on
-    the lake as it was then (default: now); the encoders row records the snapshot either way.
+    the lake as it was then (default: now); the encoders row records the snapshot either way. `options` set
+    fields of the kind's config (one kind at a time).
     """
     names = check_kind_names(kinds)
+    options = dict(options or {})
+    if options and len(names) != 1:
+        raise ValueError("config options apply to one encoder kind at a time: name one with --kind")
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose {' or '.join(PROFILES)}")
     checkpoints = dict(checkpoints or {})
@@ -77,10 +85,11 @@ def train(warehouse: str, kinds: list[str] | None = None, profile: str = "small"
     out: dict[str, str] = {}
     for name in names:  # one model at a time: each already uses every core
         request = TrainRequest(profile=profile, seed=seed, steps=steps, checkpoint=checkpoints.get(name),
-                               trust_checkpoint=trust_checkpoint)
+                               trust_checkpoint=trust_checkpoint, options=options)
         out[name] = train_encoder(wh, name, request, split, speakers, snapshot, quiet)
     record_run(wh, "train", started, {"kinds": kinds, "profile": profile, "split": split, "speakers": speakers,
-                                      "steps": steps, "seed": seed, "checkpoints": checkpoints, "snapshot": snapshot},
+                                      "steps": steps, "seed": seed, "checkpoints": checkpoints, "snapshot": snapshot,
+                                      "options": options},
                "threads:1", " ".join(f"{k}={v}" for k, v in out.items()))
     return out
 

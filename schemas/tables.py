@@ -164,7 +164,9 @@ ENCODERS = TableSpec("encoders", 2, "Every trained or loaded encoder; derived ro
     ("train_takes", pa.int32(), "takes trained on"),
     ("train_frames", pa.int64(), "frames (or audio samples) trained on"),
     ("metrics_json", pa.string(), "training metrics (final losses, usage, timing)"),
-    ("checkpoint", pa.string(), "checkpoint path, relative to the warehouse (absolute for user files)"),
+    ("checkpoint", pa.string(),
+     ("checkpoint path, relative to the warehouse files (absolute: a user's vq-wav2vec file registered by an "
+      "older gesturedb)")),
     ("pipeline_version", pa.string(), "pipeline version"),
     ("created_at", _ts, "when it was trained or registered"),
     ("train_snapshot", pa.int64(), "the lake snapshot it was trained on (v2); train --snapshot N retrains on it"),
@@ -182,7 +184,9 @@ GESTURE_CODES = TableSpec("gesture_codes", 1, "One VQ-VAE code per 8 frames of 6
 CODE_SIGNATURES = TableSpec("code_signatures", 1, "Per code: mean decoded pose of 30 copies; pose distance = L2.", (
     ("encoder_id", pa.string(), "gesture VQ-VAE"),
     ("code", pa.int16(), "codebook index"),
-    ("signature", pa.list_(pa.float32(), POSE_DIM), "de-normalised 135-d rotation-matrix features"),
+    ("signature", pa.list_(pa.float32(), POSE_DIM),
+     ("135-d pose in the encoder's signature_space: normalised features (default, as released) or "
+      "de-normalised rotation-matrix features")),
 ), partition=None, layout="global")
 
 PHASE = TableSpec("phase", 1, "DeepPhase periodic parameters per 60 fps frame, 8 channels.", (
@@ -259,21 +263,38 @@ GENERATIONS = TableSpec("generations", 1, "Every search run: query, parameters, 
     ("search_seconds", pa.float64(), "search time"),
 ), layout="global")
 
-EVALUATIONS = TableSpec("evaluations", 1, "Objective metrics (QPGesture Table 3) per method and evaluation run.", (
+EVALUATIONS = TableSpec("evaluations", 2, "Objective metrics per evaluation run, speaker, method and protocol (v2: the "
+                        "protocol, its parameters and every encoder; v1 rows have no protocol).", (
     ("evaluation_id", pa.string(), "evaluation run"),
     ("created_at", _ts, "when"),
     ("split", pa.string(), "split of the query takes"),
     ("speaker_id", pa.int32(), "speaker of the queries and the database (metrics never pool speakers)"),
-    ("method", pa.string(), "ground_truth, qpgesture, random, audio_only, text_only, no_phase"),
-    ("n_sequences", pa.int32(), "query takes"),
+    ("method", pa.string(), "ground_truth, qpgesture (qpgesture[mfcc] etc. without vq-wav2vec units), random, "
+                            + "audio_only, text_only, no_phase"),
+    ("n_sequences", pa.int32(), "query sequences scored"),
     ("gesture_encoder_id", pa.string(), "VQ-VAE"),
-    ("jerk_mean", pa.float64(), "cm/s^3"), ("jerk_std", pa.float64(), "over sequences"),
+    ("jerk_mean", pa.float64(), "cm/s^3 (at the protocol's derivative_fps)"), ("jerk_std", pa.float64(), "over sequences"),
     ("acceleration_mean", pa.float64(), "cm/s^2"), ("acceleration_std", pa.float64(), "over sequences"),
     ("global_cca", pa.float64(), "CCA of all frames against ground truth"),
     ("cca_mean", pa.float64(), "per-sequence CCA"), ("cca_std", pa.float64(), "over sequences"),
-    ("diversity", pa.float64(), "mean L2 between sequences, raw space"),
-    ("beat_align", pa.float64(), "beat-align score"),
-    ("hellinger", pa.float64(), "Hellinger distance of velocity histograms to ground truth"),
+    ("diversity", pa.float64(), "mean L2 between clips, raw position space"),
+    ("beat_align", pa.float64(), "beat-align score by the row's protocol (Bailando's for repr, BEAT's for beat)"),
+    ("hellinger", pa.float64(), "Hellinger distance of speed histograms to ground truth"),
+    ("protocol", pa.string(), "genea, repr or beat (v2); null in v1 rows"),
+    ("protocol_json", pa.string(), "every parameter of the protocol (fps, joints, bins, sigma, trimming, window, stride)"),
+    ("search_mode", pa.string(), "search mode of the method (full, random, ...); null for ground truth"),
+    ("phase_encoder_id", pa.string(), "phase PAE of the database"),
+    ("audio_encoder_id", pa.string(), "audio units of the database"),
+    ("audio_encoder_kind", pa.string(), "which units: audio_units_vqwav2vec or audio_units_mfcc"),
+    ("text_encoder_id", pa.string(), "text encoder, null without one"),
+    ("fgd_encoder_id", pa.string(), "FGD autoencoder, null without one"),
+    ("run_json", pa.string(), "the run's parameters: database split, seed, max_seconds, segment_seconds"),
+    ("n_frames", pa.int64(), "60 fps frames scored"),
+    ("fgd", pa.float64(), "Frechet gesture distance in the autoencoder's feature space"),
+    ("fgd_raw", pa.float64(), "Frechet distance of the autoencoder's normalised input windows"),
+    ("diversity_feature", pa.float64(), "mean L2 between clips' kinetic features, normalised by ground truth"),
+    ("l1div", pa.float64(), "BEAT's L1 divergence from each sequence's mean pose, cm"),
+    ("srgr", pa.float64(), "BEAT's semantic-relevant gesture recall"),
 ), partition=None, layout="global")
 
 RUNS = TableSpec("runs", 1, "Every ingest, train and encode run that changed the lake; its snapshots name it.", (

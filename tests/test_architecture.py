@@ -9,7 +9,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("pipeline", "schemas", "warehouse", "flows", "gesturedb")  # each may import only those before it
-KIND_NAMES = ("gesture_vqvae", "phase_pae", "audio_units_mfcc", "audio_units_vqwav2vec", "text_minilm")
+KIND_NAMES = ("gesture_vqvae", "phase_pae", "audio_units_mfcc", "audio_units_vqwav2vec", "text_minilm",
+              "fgd_autoencoder")
 # 16 kHz, 4 s of samples, 398 steps, 320 units, 135 pose values, 384 text values: the contract's own numbers
 CONTRACT_NUMBERS = {16000, 64000, 398, 320, 135, 384}
 

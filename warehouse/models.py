@@ -177,7 +177,9 @@ def load_encoder(wh: Warehouse, group: str, encoder_id: str | None = None) -> Lo
     """Find an encoder (newest of its group unless named) and load its model through its kind."""
     record = find_encoder(wh, group, encoder_id)
     kind = encoder_kind(record.kind)
-    # kinds registered from a user file keep their weights there; the others have a checkpoint of ours
-    state = load_state(wh, record) if record.checkpoint and not kind.from_checkpoint else None
+    # kinds registered from a user file keep their weights there (an absolute path: rows of registered
+    # vq-wav2vec files from before their weights were copied in); the others have a checkpoint of ours
+    ours = record.checkpoint and not kind.from_checkpoint and not Path(record.checkpoint).is_absolute()
+    state = load_state(wh, record) if ours else None
     stored = StoredEncoder(record.encoder_id, record.config, state, record.checkpoint, record.weights_sha256)
     return LoadedEncoder(kind, record, kind.load(stored))

@@ -18,10 +18,11 @@ from gesturedb.cli.common import (
     speakers,
 )
 
-TRAIN_DESCRIPTION = ("Train the gesture VQ-VAE and the DeepPhase PAE on a split's poses, fit the MFCC audio units "
-                     "on its audio (or register an official vq-wav2vec checkpoint), and register the "
-                     "sentence-embedding text encoder. Each gets an `encoders` row (encoder_id = content hash) and "
-                     "a checkpoint under WAREHOUSE/models/.")
+TRAIN_DESCRIPTION = ("Train the gesture VQ-VAE and the DeepPhase PAE on a split's poses, train vq-wav2vec audio units "
+                     "on its audio (or register an official vq-wav2vec checkpoint with --vqwav2vec; MFCC k-means "
+                     "units, the baseline, with --kind audio_units_mfcc), and register the sentence-embedding text "
+                     "encoder. Each gets an `encoders` row (encoder_id = content hash) and a checkpoint under "
+                     "WAREHOUSE/models/.")
 ENCODE_DESCRIPTION = ("Write gesture_codes, phase, audio_units and text_context for every committed take that "
                       "lacks rows from the chosen encoder (newest of each kind unless --encoder).")
 
@@ -36,11 +37,15 @@ def _add_train(sub) -> None:
     p.add_argument("--speakers", type=speakers, help="only these speaker ids")
     p.add_argument("--steps", type=int, help="override the profile's training steps")
     p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument("--vqwav2vec", type=Path, help="official vq-wav2vec.pt / vq-wav2vec_kmeans.pt to use for audio "
-                                                  "units instead of fitting MFCC units")
+    p.add_argument("--vqwav2vec", type=Path, help="official vq-wav2vec.pt / vq-wav2vec_kmeans.pt (or a warehouse's "
+                                                  "models/audio_units_vqwav2vec/*.pt) to register for the audio units "
+                                                  "instead of training vq-wav2vec here")
     p.add_argument("--trust-checkpoint", action="store_true",
                    help="allow unpickling the vq-wav2vec checkpoint's pickled settings (a restricted unpickler that "
                         "admits only data types; still, only for files whose origin you trust)")
+    p.add_argument("--option", action="append", default=[], metavar="FIELD=VALUE",
+                   help="set a field of the kind's config, e.g. --kind gesture --option encode_scope=take "
+                        "(repeatable; one --kind)")
     p.add_argument("--snapshot", type=int, help="train on the warehouse as it was at this snapshot "
                                                 "(`gesturedb snapshots`; default: now)")
     p.add_argument("--quiet", action="store_true", help="print only errors")
@@ -70,7 +75,19 @@ def add_parser(subparsers, command: str | None = None) -> None:
 
 
 def _checkpoints(args: argparse.Namespace) -> dict[str, str] | None:
-    return {"audio": str(args.vqwav2vec)} if args.vqwav2vec else None
+    """--vqwav2vec FILE for each asked-for group or kind that registers checkpoint files (audio, by default)."""
+    if not args.vqwav2vec:
+        return None
+    from pipeline.encoders.registry import encoder_kinds
+
+    takers = [k for k in encoder_kinds() if k.takes_checkpoint]
+    groups = list(dict.fromkeys(k.group for k in takers))
+    names = args.kind or groups
+    targets = [n for n in names if n in groups or n in {k.name for k in takers}]
+    if not targets:
+        raise ValueError(f"--vqwav2vec registers audio units, but --kind asks for {', '.join(names)}: "
+                         f"add --kind {' or '.join(groups)}")
+    return {n: str(args.vqwav2vec) for n in targets}
 
 
 def check_train(args: argparse.Namespace) -> None:
@@ -80,6 +97,8 @@ def check_train(args: argparse.Namespace) -> None:
 
     at_least("--steps", args.steps, 1)
     names = check_kinds(args.kind)
+    if config_options(args.option) and len(names) != 1:
+        raise ValueError("--option sets a field of one kind's config: name that kind with one --kind")
     existing_file("--vqwav2vec", args.vqwav2vec)
     wh = existing_warehouse(args.warehouse)
     if args.snapshot is not None:
@@ -88,11 +107,23 @@ def check_train(args: argparse.Namespace) -> None:
         check_snapshot(wh.connection(), args.snapshot)
         return  # the flow checks the split at that snapshot
     checkpoints = _checkpoints(args) or {}
-    trains = any(kind_for_training(n, TrainRequest(checkpoint=checkpoints.get(n))).trains_on for n in names)
+    trains = any(kind_for_training(n, request).needs_training_data(request)
+                 for n in names for request in [TrainRequest(checkpoint=checkpoints.get(n))])
     if trains:  # an encoder that only registers a model needs no training data, only committed takes
         check_split(wh, args.split, args.speakers)
     elif not list_takes(wh, args.speakers):
         raise ValueError(f"no committed takes in {wh.root}: run `gesturedb ingest` first")
+
+
+def config_options(items: list[str]) -> dict[str, str]:
+    """`--option FIELD=VALUE` items as a dict, refusing malformed ones."""
+    options = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"--option {item!r}: expected FIELD=VALUE")
+        options[name.strip()] = value.strip()
+    return options
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -102,7 +133,8 @@ def run_train(args: argparse.Namespace) -> int:
 
     ids = train_flow(args.warehouse, kinds=args.kind, profile=args.profile, split=args.split, speakers=args.speakers,
                      steps=args.steps, seed=args.seed, checkpoints=_checkpoints(args),
-                     trust_checkpoint=args.trust_checkpoint, snapshot=args.snapshot, quiet=args.quiet)
+                     trust_checkpoint=args.trust_checkpoint, snapshot=args.snapshot,
+                     options=config_options(args.option), quiet=args.quiet)
     for kind, encoder_id in ids.items():
         print(f"{kind}\t{encoder_id}")
     return 0

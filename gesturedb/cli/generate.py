@@ -18,13 +18,17 @@ from gesturedb.cli.common import (
 
 GENERATE_DESCRIPTION = ("QPGesture's search (steps of 4 codes; audio-unit Levenshtein and text cosine ranked with "
                         "pose continuity; phase picks between the audio and the text candidate) over one speaker's "
-                        "database, decoded by the VQ-VAE to a full-skeleton 60 fps BVH. Recorded in the generations "
-                        "table.")
+                        "database, decoded by the VQ-VAE to a full-skeleton 60 fps BVH. Without a TextGrid it runs "
+                        "audio-only, phase picking between the two best audio candidates, and says so. --released "
+                        "runs the search as QPGesture's released code does (every difference is one flag). Recorded "
+                        "in the generations table.")
 EVALUATE_DESCRIPTION = ("Generate every held-out range of a split from the train-split database of its speaker "
-                        "with our search and the baselines (random windows, audio-only, text-only, no phase), score "
-                        "them against ground truth (jerk, acceleration, global and per-sequence CCA, diversity, "
-                        "beat-align, Hellinger distance of velocity histograms), write the evaluations table and "
-                        "print the table.")
+                        "with our search and the baselines (random windows, audio-only, text-only, no phase) and "
+                        "score them against ground truth by each protocol: genea (GENEA's jerk, acceleration, CCA, "
+                        "Hellinger distance of wrist speeds, FGD), repr (the scripts of QPGesture's authors: their "
+                        "derivative scale, diversity in feature and raw space, Bailando's beat-align) and beat "
+                        "(BEAT's BeatAlign, L1div, SRGR). Writes one evaluations row per speaker, method and "
+                        "protocol with its parameters and encoders, and prints one table per speaker and protocol.")
 MODES = ["full", "audio_only", "text_only", "no_phase", "random"]
 
 
@@ -43,19 +47,54 @@ def _add_generate(sub) -> None:
     p.add_argument("--exclude-emotion", action="append", default=[], help="control mask: leave out an emotion")
     p.add_argument("--substitute", action="append", default=[], metavar="FROM:TO",
                    help="replace a code in the output, e.g. 318:260 (switches the hand in the paper)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the random baseline and of the released seed draw and coin (default: 0; "
+                        "123456 with --released, as the released script)")
     p.add_argument("--encoder", action="append", default=[], help="encoder_id to use (default: newest per kind)")
+    _add_search_switches(p)
     p.set_defaults(run=run_generate)
 
 
+# --flag: (choices, help); each names one SearchOptions field (dashes for underscores)
+SEARCH_SWITCHES = {
+    "--phase-index": (["true_frame", "released"],
+                      "where a candidate's phase is read: its true frame 8p (default) or the released lookups"),
+    "--step-grid": (["global", "per_window"],
+                    "one step grid over the query (default), or restarted in every 4 s window (released)"),
+    "--tail": (["keep", "drop"], "keep a partial last window (default), or whole 4 s windows only (released)"),
+    "--first-step": (["no_previous", "random_seed"],
+                     "no previous code at the start (default), or a random database code and its phase (released)"),
+    "--previous-code": (["excluded", "ranked_last"],
+                        "the previous code is not chosen again (default), or ranked last with L2 = inf (released)"),
+    "--no-phase-rule": (["score", "coin"],
+                        "--mode no_phase: the better-scored candidate (default), or the released coin flip"),
+}
+
+
+def _add_search_switches(p) -> None:
+    p.add_argument("--tie-rank", choices=["min", "average", "argsort", "stable"], default=None,
+                   help="ranks of equal distances: min (default: equal distances share the smallest rank, so the "
+                        "other term decides), average, argsort (released: numpy's unstable argsort of argsort) or "
+                        "stable (by code id)")
+    p.add_argument("--released", action="store_true",
+                   help="every released-code behaviour of QPGesture's GestureKNN.py at once (argsort ties and all "
+                        "the switches below); a switch given as well overrides it")
+    for flag, (choices, text) in SEARCH_SWITCHES.items():
+        p.add_argument(flag, choices=choices, default=None, help=text)
+
+
 def _add_evaluate(sub) -> None:
-    p = sub.add_parser("evaluate", help="objective metrics (QPGesture Table 3) on a split",
+    p = sub.add_parser("evaluate", help="objective metrics by the GENEA, ReprGesture and BEAT protocols on a split",
                        description=EVALUATE_DESCRIPTION)
     add_warehouse_option(p, None)
     p.add_argument("--split", default="test")
     p.add_argument("--speakers", type=speakers)
     p.add_argument("--max-seconds", type=float, default=60.0, help="cut each query to this length")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--segment-seconds", type=float,
+                   help="split each (cut) held-out range into queries of this length (default: one query per range)")
+    p.add_argument("--protocol", action="append", default=[],
+                   help="protocol to score by (genea, repr, beat); repeat for several (default: all)")
+    p.add_argument("--seed", type=int, default=0, help="mixed with each query's take and range for random")
     p.set_defaults(run=run_evaluate)
 
 
@@ -95,7 +134,22 @@ def _request(args: argparse.Namespace):
     check_split(wh, args.split, [args.speaker])
     ids = {encoder_kind(find_encoder(wh, "", e).kind).group: e for e in args.encoder}
     return GenerateRequest(args.audio, args.speaker, args.textgrid, args.out, args.split, args.mode,
-                           tuple(args.exclude_take), tuple(args.exclude_emotion), subs, args.seed, ids)
+                           tuple(args.exclude_take), tuple(args.exclude_emotion), subs, _seed(args), ids,
+                           args.tie_rank, args.released, search_switches(args))
+
+
+def search_switches(args: argparse.Namespace) -> dict[str, str]:
+    """The single released switches given on the command line, as SearchOptions field -> value."""
+    fields = {flag: flag[2:].replace("-", "_") for flag in SEARCH_SWITCHES}
+    return {name: getattr(args, name) for name in fields.values() if getattr(args, name) is not None}
+
+
+def _seed(args: argparse.Namespace) -> int:
+    from pipeline.search.options import RELEASED_SEED
+
+    if args.seed is not None:
+        return args.seed
+    return RELEASED_SEED if args.released else 0
 
 
 def run_generate(args: argparse.Namespace) -> int:
@@ -120,20 +174,24 @@ def _preview(gen, path: Path) -> None:
 
 
 def check_evaluate(args: argparse.Namespace) -> None:
-    """--max-seconds, the warehouse, its encoders and the split's takes."""
+    """--max-seconds, --segment-seconds, --protocol, the warehouse, its encoders and the split's takes."""
+    from pipeline.evaluation.protocol import get_protocol
     from warehouse.search_db import choose_encoders
 
     positive("--max-seconds", args.max_seconds)
+    positive("--segment-seconds", args.segment_seconds)
+    for name in args.protocol:
+        get_protocol(name)  # ValueError "unknown evaluation protocol ...; choose from genea, repr, beat"
     wh = existing_warehouse(args.warehouse)
     choose_encoders(wh)  # ValueError "no gesture encoder ...: run `gesturedb train` first"
     check_split(wh, args.split, args.speakers)
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
-    """`gesturedb evaluate`: prints Table 3 per speaker and writes the evaluations rows."""
+    """`gesturedb evaluate`: prints a table per speaker and protocol and writes the evaluations rows."""
     check_evaluate(args)
     from flows.evaluate import run_evaluate as evaluate_flow
 
     evaluate_flow(args.warehouse, split=args.split, speakers=args.speakers, max_seconds=args.max_seconds,
-                  seed=args.seed)
+                  segment_seconds=args.segment_seconds, protocols=args.protocol or None, seed=args.seed)
     return 0

@@ -111,15 +111,19 @@ def code_pose_positions(wh, encoder_id: str, code: int, speaker_id: int):
     """World joint positions (J+E, 3), stick parents and upper-body indices of one code's signature pose."""
     import numpy as np
 
+    from pipeline.encoders.gesture_vqvae import signatures_as_features
     from pipeline.motion.kinematics import end_site_positions, forward_kinematics
     from pipeline.motion.upper_body import UPPER_BODY_JOINTS, rotmat_to_motion
     from warehouse.catalog import query
     from warehouse.features import speaker_skeleton
+    from warehouse.models import load_encoder
 
     sig = query(wh, f"SELECT signature FROM code_signatures WHERE encoder_id = '{encoder_id}' AND code = {int(code)}")
     if sig.num_rows == 0:
         raise ValueError(f"encoder {encoder_id} has no code {code}")
-    signature = np.asarray(sig.column(0)[0].as_py(), np.float32)[None]
+    # signatures live in the encoder's signature space (normalised by default, as released): draw features
+    model = load_encoder(wh, "gesture", encoder_id).model
+    signature = signatures_as_features(model, np.asarray(sig.column(0)[0].as_py(), np.float32)[None])
     skel = speaker_skeleton(wh, speaker_id)
     motion = rotmat_to_motion(signature, skel.names, skel.channels, skel.reference_row)
     pos, rot = forward_kinematics(skel.parents, skel.offsets, skel.channels, motion, return_rotations=True)

@@ -44,6 +44,7 @@ from pipeline.encoders.registry import (
     Fitted,
     TrainingSet,
     TrainRequest,
+    apply_options,
     register,
 )
 
@@ -329,7 +330,8 @@ def unit_symbols(units: np.ndarray) -> np.ndarray:
 
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
-    config = replace(MFCCUnitConfig(), seed=request.seed)  # one profile: k-means is cheap at any size
+    # one profile: k-means is cheap at any size
+    config = apply_options(replace(MFCCUnitConfig(), seed=request.seed), request.options)
     t0 = time.perf_counter()
     units = fit_mfcc_units(data.clips, config)
     state = units.to_state()

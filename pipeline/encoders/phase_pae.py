@@ -6,6 +6,13 @@ whole window; an FFT layer turns each of the `n_channels` latent curves into fre
 and offset, a per-channel Linear(T -> 2) gives the phase, and the decoder reconstructs the
 velocity from the parametric sinusoids a * sin(2 pi (f t + p)) + b.
 
+Layers as released (QPGesture codebook/PAE.py, `latent_batchnorm=True`, the default): conv ->
+BatchNorm -> tanh -> conv -> BatchNorm -> tanh gives the latent, and each channel's phase Linear is
+followed by a BatchNorm1d(2) before atan2. Inference runs in eval mode, so every BatchNorm applies
+its running statistics (the released pose2phase calls network.eval() too). `latent_batchnorm=False`
+is gesturedb's earlier variant (raw second-conv latent, no BatchNorm before atan2); checkpoints
+written before the field existed restore as that variant.
+
 Choices the brief left open:
 - "same" padding with an even kernel: PyTorch's rule, i.e. (K - 1) // 2 zeros on the left and the
   rest on the right (119 / 120 for K = 240), so every conv keeps the time length.
@@ -25,6 +32,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -47,6 +56,8 @@ class PAEConfig(ModelConfig):
     """Architecture and optimisation settings of the periodic autoencoder."""
 
     RENAMED_KEYS = {"n_features": "feature_dim"}  # the name checkpoints before the contract module used
+    # What a stored config without the field was trained with: it must restore to the same layers.
+    LEGACY_DEFAULTS: ClassVar[Mapping[str, Any]] = {"latent_batchnorm": False}
 
     window: int = FRAMES_PER_WINDOW
     n_channels: int = PHASE_CHANNELS
@@ -60,21 +71,34 @@ class PAEConfig(ModelConfig):
     restart_period: int = 10_000
     restart_mult: int = 2
     seed: int = 0
+    # True: BatchNorm + tanh on the latent and BatchNorm before atan2, as released; False: gesturedb's
+    # earlier layers (raw second-conv latent, atan2 of the Linear output).
+    latent_batchnorm: bool = True
 
     def __post_init__(self) -> None:
         if self.window < 4 or min(self.n_channels, self.hidden, self.feature_dim, self.fps) < 1:
             raise ValueError(f"invalid PAEConfig sizes: {self}")
         if min(self.batch_size, self.restart_period, self.restart_mult) < 1 or self.steps < 0:
             raise ValueError(f"invalid PAEConfig schedule: {self}")
+        if self.latent_batchnorm and self.batch_size < 2:
+            # the BatchNorm before atan2 sees one value per window: a batch of one has no variance
+            raise ValueError(f"latent_batchnorm needs batch_size >= 2, got {self.batch_size}")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> PAEConfig:
+        """ModelConfig.from_dict for stored configs: a field the stored dict lacks takes its LEGACY_DEFAULTS value."""
+        data = {cls.RENAMED_KEYS.get(k, k): v for k, v in data.items()}
+        return super().from_dict({**cls.LEGACY_DEFAULTS, **data})
 
     @classmethod
     def paper(cls) -> PAEConfig:
-        """DeepPhase's optimiser settings: AdamW 1e-4 / 1e-4, batch 32, warm restarts 10 -> 20 -> 40 -> ...
+        """The released settings: AdamW 1e-4 / 1e-4, batch 256, warm restarts 10 -> 20 -> 40 -> ...
 
+        QPGesture trains its PAE with the codebook config's batch size (256, codebook/configs/codebook.yml).
         DeepPhase counts restarts in epochs (10, doubling); here they are in steps, with 10k steps
         a rough epoch-scale stand-in for a BEAT-sized training set.
         """
-        return cls()
+        return cls(batch_size=256)
 
     @classmethod
     def small(cls) -> PAEConfig:
@@ -189,7 +213,11 @@ def window_times(window: int, fps: float) -> torch.Tensor:
 
 
 class PeriodicAutoencoder(nn.Module):
-    """DeepPhase PAE: conv encoder -> FFT + phase layer -> parametric sinusoids -> conv decoder."""
+    """DeepPhase PAE: conv encoder -> FFT + phase layer -> parametric sinusoids -> conv decoder.
+
+    With config.latent_batchnorm the latent is tanh(BatchNorm(conv2(.))) and the phase Linear outputs
+    pass a BatchNorm before atan2 (the released layers); without, neither BatchNorm exists.
+    """
 
     def __init__(self, config: PAEConfig, conv_method: str = "fft") -> None:
         super().__init__()
@@ -201,10 +229,15 @@ class PeriodicAutoencoder(nn.Module):
         self.enc1 = nn.Conv1d(d, h, k)
         self.enc_norm = nn.BatchNorm1d(h)
         self.enc2 = nn.Conv1d(h, c, k)
+        # None in the earlier variant, so its checkpoints (no such weights) load unchanged
+        self.latent_norm = nn.BatchNorm1d(c) if config.latent_batchnorm else None
         # One Linear(T -> 2) per channel, stored stacked so all channels run in one einsum.
         bound = 1.0 / math.sqrt(k)
         self.phase_weight = nn.Parameter(torch.empty(c, 2, k).uniform_(-bound, bound))
         self.phase_bias = nn.Parameter(torch.empty(c, 2).uniform_(-bound, bound))
+        # The released C separate BatchNorm1d(2) side by side: one BatchNorm1d over the 2C (channel, x|y)
+        # values, feature 2c + j normalising channel c's output j, each with its own statistics and affine.
+        self.phase_norm = nn.BatchNorm1d(2 * c) if config.latent_batchnorm else None
         self.dec1 = nn.Conv1d(c, h, k)
         self.dec_norm = nn.BatchNorm1d(h)
         self.dec2 = nn.Conv1d(h, d, k)
@@ -224,8 +257,12 @@ class PeriodicAutoencoder(nn.Module):
         """encode() from the first conv's output h (B, hidden, T): norm, tanh, second conv, FFT and phase."""
         y = torch.tanh(self.enc_norm(h))
         latent = self._conv(self.enc2, y, method)
+        if self.latent_norm is not None:
+            latent = torch.tanh(self.latent_norm(latent))
         frequency, amplitude, offset = fft_parameters(latent, self.config.fps)
         xy = torch.einsum("bct,cjt->bcj", latent, self.phase_weight) + self.phase_bias
+        if self.phase_norm is not None:
+            xy = self.phase_norm(xy.reshape(xy.shape[0], -1)).reshape(xy.shape)
         phase = torch.atan2(xy[..., 1], xy[..., 0]) / (2.0 * math.pi)
         return latent, {"phase": phase, "frequency": frequency, "amplitude": amplitude, "offset": offset}
 

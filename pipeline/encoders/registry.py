@@ -1,15 +1,17 @@
 """The encoder registry: every encoder kind declares, in its own module, how it trains, loads and encodes.
 
 A kind (`gesture_vqvae`, `phase_pae`, `audio_units_mfcc`, `audio_units_vqwav2vec`, `text_minilm`) belongs to
-a group, the name `--kind` takes on the command line (`gesture`, `phase`, `audio`, `text`). The flows look
+a group, the name `--kind` takes on the command line (`gesture`, `phase`, `audio`, `text`); a group with
+several kinds trains the one flagged `default` (vq-wav2vec for `audio`; MFCC units by name). The flows look
 kinds up here and never branch on their names. To add an encoder: write its module, end it with
 `register(EncoderKind(...))`, and list the module in `ENCODER_MODULES`.
 """
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -20,6 +22,7 @@ ENCODER_MODULES = (
     "pipeline.encoders.mfcc_units",
     "pipeline.encoders.vqwav2vec",
     "pipeline.encoders.text_minilm",
+    "pipeline.encoders.fgd_autoencoder",
 )
 INPUTS = ("poses", "audio", "words")
 PROFILES = ("small", "paper")
@@ -62,6 +65,7 @@ class TrainRequest:
     steps: int | None = None  # overrides the profile's training steps
     checkpoint: str | None = None  # a pretrained file to register instead of training (vq-wav2vec)
     trust_checkpoint: bool = False
+    options: dict[str, Any] = field(default_factory=dict)  # config fields to set (`train --option FIELD=VALUE`)
 
 
 @dataclass
@@ -106,7 +110,9 @@ class EncoderKind:
     encode: Callable[[Any, EncoderInput, dict], dict[str, Any]]
     config_type: type | None = None
     trains_on: str | None = None  # "poses" or "audio"; None: registered, nothing to train on
-    from_checkpoint: bool = False  # chosen for its group when the user names a checkpoint file
+    default: bool = False  # what `--kind GROUP` trains when the group has several kinds
+    takes_checkpoint: bool = False  # registers a user's checkpoint file instead of training when one is named
+    from_checkpoint: bool = False  # its weights stay in the user's file; the warehouse keeps only the path
     train_tables: tuple[str, ...] = ()  # tables `fit` fills through Fitted.outputs
 
     def __post_init__(self) -> None:
@@ -114,6 +120,10 @@ class EncoderKind:
             raise ValueError(f"encoder kind {self.name}: reads must be one of {INPUTS}, got {self.reads!r}")
         if self.trains_on not in (None, "poses", "audio"):
             raise ValueError(f"encoder kind {self.name}: trains_on must be poses, audio or None")
+
+    def needs_training_data(self, request: TrainRequest) -> bool:
+        """Whether `fit` reads a split for this request (a named checkpoint file is registered instead)."""
+        return self.trains_on is not None and not (self.takes_checkpoint and request.checkpoint is not None)
 
 
 _KINDS: dict[str, EncoderKind] = {}
@@ -177,16 +187,23 @@ def kinds_of_group(group: str) -> list[EncoderKind]:
 
 
 def kind_for_training(group: str, request: TrainRequest) -> EncoderKind:
-    """The kind `train --kind NAME` runs: NAME itself if it is a kind, else the group's kind that trains
-    (or, when a checkpoint file is named, the one that registers it)."""
-    if group not in groups():
-        return encoder_kind(group)
+    """The kind `train --kind NAME` runs: NAME itself if it is a kind, else the group's default kind
+    (the one flagged `default`, or its only kind), or, when a checkpoint file is named, the one that
+    registers it."""
     wanted = request.checkpoint is not None
-    for kind in kinds_of_group(group):
-        if kind.from_checkpoint == wanted:
-            return kind
-    raise ValueError(f"--kind {group} takes no checkpoint file" if wanted
-                     else f"--kind {group} needs a checkpoint file")
+    if group not in groups():
+        kind = encoder_kind(group)
+        if wanted and not kind.takes_checkpoint:
+            raise ValueError(f"--kind {group} takes no checkpoint file")
+        return kind
+    kinds = kinds_of_group(group)
+    if wanted:
+        takers = [k for k in kinds if k.takes_checkpoint]
+        if not takers:
+            raise ValueError(f"--kind {group} takes no checkpoint file")
+        return takers[0]
+    # a kind added to a group without the flag (a user's own) does not displace the group's default
+    return next((k for k in kinds if k.default), kinds[0])
 
 
 def pack_checkpoint(kind: str, state: dict) -> dict:
@@ -215,12 +232,40 @@ def profile_config(config_type: Any, request: TrainRequest) -> Any:
     if request.profile not in PROFILES:
         raise ValueError(f"unknown profile {request.profile!r}; choose {' or '.join(PROFILES)}")
     config = getattr(config_type, request.profile)()
-    return replace(config, seed=request.seed, **({"steps": request.steps} if request.steps else {}))
+    config = replace(config, seed=request.seed, **({"steps": request.steps} if request.steps else {}))
+    return apply_options(config, request.options)
 
 
-def fit_pose_model(config_type: Any, train: Callable, to_state: Callable, data: TrainingSet,
-                   request: TrainRequest) -> Fitted:
-    """Train a pose model at the request's profile; its id hashes the checkpoint state and the training data."""
+def apply_options(config: Any, options: dict[str, Any]) -> Any:
+    """`config` with the named fields set; string values (from the command line) take the field's type."""
+    from dataclasses import fields, replace
+
+    known = {f.name: getattr(config, f.name) for f in fields(config)}
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise ValueError(f"{type(config).__name__} has no field {', '.join(unknown)}; its fields: {', '.join(known)}")
+    return replace(config, **{k: _typed(k, v, known[k]) for k, v in options.items()})
+
+
+def _typed(name: str, value: Any, current: Any) -> Any:
+    """A command-line string as the type of the field's current value (bool, int, float or str)."""
+    if not isinstance(value, str) or isinstance(current, str) or current is None:
+        return value
+    try:
+        if isinstance(current, bool):
+            if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError(value)
+            return value.lower() in ("true", "1", "yes")
+        return type(current)(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"option {name}={value!r}: expected a {type(current).__name__}") from None
+
+
+def fit_trained_model(config_type: Any, train: Callable, to_state: Callable, data: TrainingSet,
+                      request: TrainRequest) -> Fitted:
+    """Train a model at the request's profile; its id hashes the checkpoint state and the training data.
+
+    `train(clips, config)` returns an object with `metrics` and `history` (the loss curve)."""
     import time
 
     config = profile_config(config_type, request)
@@ -231,6 +276,9 @@ def fit_pose_model(config_type: Any, train: Callable, to_state: Callable, data: 
     metrics = {**trained.metrics, "train_seconds": round(seconds, 2), **loss_summary(trained.history)}
     return Fitted(trained, config.to_dict(), identity=(state, data.fingerprint), state=state,
                   metrics=plain_metrics(metrics))
+
+
+fit_pose_model = fit_trained_model  # the name the two pose models import
 
 
 def loss_summary(history: dict | list) -> dict[str, float | None]:

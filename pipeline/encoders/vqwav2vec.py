@@ -28,9 +28,10 @@ import math
 import os
 import pickle
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -41,12 +42,15 @@ from pipeline.contract import AUDIO_GROUPS, UNITS_PER_GROUP
 from pipeline.encoders.audio_windows import split_windows
 from pipeline.encoders.config import ModelConfig
 from pipeline.encoders.registry import (
+    CHECKPOINT_FORMAT,
     EncoderInput,
     EncoderKind,
     Fitted,
     StoredEncoder,
+    TrainingSet,
     TrainRequest,
     register,
+    unpack_checkpoint,
 )
 from pipeline.errors import InputError
 from pipeline.formats.sources import sha256_file
@@ -210,10 +214,20 @@ class GumbelQuantizer(nn.Module):
         else:
             self.weight_proj = nn.Linear(dim, groups * n_vars)
 
+    def logits(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, C, T) features -> (B, T, groups, vars) logits of the code choice (training samples from them)."""
+        logits = self.weight_proj(features.transpose(1, 2))
+        return logits.reshape(*logits.shape[:2], self.groups, self.num_vars)
+
+    def codebook(self) -> torch.Tensor:
+        """(groups, vars, dim/groups) code vectors; with combine_groups every group shares one set."""
+        var_groups = self.vars.shape[1] // self.num_vars
+        book = self.vars.reshape(var_groups, self.num_vars, -1)
+        return book.expand(self.groups, -1, -1) if var_groups == 1 else book
+
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         """(B, C, T) features -> (B, T, groups) long indices."""
-        logits = self.weight_proj(features.transpose(1, 2))
-        return logits.reshape(*logits.shape[:2], self.groups, self.num_vars).argmax(dim=-1)
+        return self.logits(features).argmax(dim=-1)
 
 
 class KmeansQuantizer(nn.Module):
@@ -516,7 +530,7 @@ def _load_weights(model: VqWav2Vec, state: Mapping[str, Any], path: Path) -> Non
 
 
 def load_vqwav2vec(path: str | Path, trust_checkpoint: bool = False) -> VqWav2Vec:
-    """Load a fairseq vq-wav2vec checkpoint (gumbel or k-means), or a `VqWav2Vec.to_state()` file, for CPU inference.
+    """Load a fairseq vq-wav2vec checkpoint (gumbel or k-means), a `VqWav2Vec.to_state()` file or a warehouse one, for CPU inference.
 
     Reading order: torch.load(weights_only=True) first, which needs no trust. Files that
     pickle other objects (the official ones hold an argparse.Namespace) are refused unless
@@ -530,6 +544,14 @@ def load_vqwav2vec(path: str | Path, trust_checkpoint: bool = False) -> VqWav2Ve
     checkpoint = _read_checkpoint(path, trust_checkpoint)
     if not isinstance(checkpoint, Mapping):
         raise CheckpointError(path, f"holds a {type(checkpoint).__name__}, not a checkpoint dict")
+    if checkpoint.get("format") == CHECKPOINT_FORMAT:
+        # a warehouse checkpoint (models/audio_units_vqwav2vec/w2v-*.pt): unwrap the envelope
+        if checkpoint.get("kind") != "audio_units_vqwav2vec":
+            raise CheckpointError(path, f"a gesturedb {checkpoint.get('kind')} checkpoint, not a vq-wav2vec one")
+        try:
+            checkpoint = unpack_checkpoint("audio_units_vqwav2vec", dict(checkpoint), str(path))
+        except ValueError as exc:  # a version this gesturedb cannot read; the message names the file
+            raise CheckpointError(path, str(exc).split(": ", 1)[-1]) from exc
     if checkpoint.get("format") == _STATE_FORMAT:
         try:
             return VqWav2Vec.from_state(checkpoint)
@@ -544,20 +566,41 @@ def load_vqwav2vec(path: str | Path, trust_checkpoint: bool = False) -> VqWav2Ve
     return model.eval()
 
 
-def _register_checkpoint(data: None, request: TrainRequest) -> Fitted:
-    """Register an official checkpoint from the user's path (loading it proves it is one)."""
+def _register_checkpoint(request: TrainRequest) -> Fitted:
+    """Register a user's vq-wav2vec file: load it (proving it is one) and keep its code-producing weights.
+
+    The warehouse stores the converted state (feature extractor + quantiser, weights_only-safe) like a
+    trained one, so encoding needs neither the user's file nor --trust-checkpoint again, and works where
+    that file is out of reach (S3 warehouses, Dask workers on other hosts).
+    """
     model = load_vqwav2vec(request.checkpoint, trust_checkpoint=request.trust_checkpoint)  # refuses without trust
     sha = sha256_file(request.checkpoint)
-    return Fitted(model, {"quantizer": model.kind}, identity=(sha,), n_codes=UNITS_PER_GROUP,
-                  model_id="fairseq vq-wav2vec", weights_sha256=sha,
-                  checkpoint=os.path.abspath(request.checkpoint), profile="loaded")
+    config = {"quantizer": model.kind, "source": os.path.abspath(request.checkpoint),
+              "model": model.config.to_dict()}
+    return Fitted(model, config, identity=(sha,), state=model.to_state(), n_codes=UNITS_PER_GROUP,
+                  model_id="fairseq vq-wav2vec", weights_sha256=sha, profile="loaded")
+
+
+def _fit(data: TrainingSet | None, request: TrainRequest) -> Fitted:
+    """Train vq-wav2vec on the split's audio, or register the checkpoint file the request names."""
+    if request.checkpoint is not None:
+        return _register_checkpoint(request)
+    from pipeline.encoders.vqwav2vec_train import fit_vqwav2vec  # the training half loads only when training
+
+    return fit_vqwav2vec(data, request)
 
 
 def _load(stored: StoredEncoder) -> VqWav2Vec:
-    if sha256_file(stored.checkpoint) != stored.weights_sha256:
-        raise ValueError(f"{stored.checkpoint}: vq-wav2vec checkpoint changed since it was registered")
-    # Registering it required --trust-checkpoint; the file is unchanged, so that consent stands.
-    return load_vqwav2vec(stored.checkpoint, trust_checkpoint=True)
+    if stored.state is None and stored.checkpoint and Path(stored.checkpoint).is_absolute():
+        # a row of a file registered before weights were copied into the warehouse: it still points at it
+        if sha256_file(stored.checkpoint) != stored.weights_sha256:
+            raise ValueError(f"{stored.checkpoint}: vq-wav2vec checkpoint changed since it was registered")
+        # registering it required --trust-checkpoint; the file is unchanged, so that consent stands
+        return load_vqwav2vec(stored.checkpoint, trust_checkpoint=True)
+    if stored.state is None:
+        raise ValueError(f"vq-wav2vec encoder {stored.encoder_id} has no stored weights: register "
+                         "the checkpoint again with `gesturedb train --kind audio --vqwav2vec FILE`")
+    return VqWav2Vec.from_state(stored.state)
 
 
 def _encode(model: VqWav2Vec, item: EncoderInput, config: dict) -> dict:
@@ -566,4 +609,5 @@ def _encode(model: VqWav2Vec, item: EncoderInput, config: dict) -> dict:
 
 AUDIO_UNITS_VQWAV2VEC = register(EncoderKind(
     name="audio_units_vqwav2vec", group="audio", id_prefix="w2v", config_type=VqWav2VecConfig, reads="audio",
-    tables=("audio_units",), from_checkpoint=True, fit=_register_checkpoint, load=_load, encode=_encode))
+    trains_on="audio", tables=("audio_units",), default=True, takes_checkpoint=True, fit=_fit, load=_load,
+    encode=_encode))

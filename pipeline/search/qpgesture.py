@@ -13,44 +13,66 @@ The audio and text terms do not depend on earlier choices, so they are computed 
 steps at once (one rapidfuzz Levenshtein matrix, one matrix product); only the pose term and
 phase guidance run step by step, over `n_codes`-sized arrays.
 
-Where this follows QPGesture's released code (GestureKNN.py, CodeKNN) and where it differs:
+Where this follows QPGesture's released code (GestureKNN.py, CodeKNN) and where it differs. Each
+difference is one SearchOptions field, with the released behaviour one value away;
+`SearchOptions.released()` sets them all (tests/search/test_released.py checks it against a port of
+the released loop):
 - Taps: offsets int(i * 398 / 30), i = -5..5 (0, +-13, +-26, +-39, +-53, +-66), zero padded,
-  symbol g0 * 320 + g1 ("combine" mode), as in load_db_codebook / wavvq_distances.
+  symbol g0 * 320 + g1 ("combine" mode), as in load_db_codebook / wavvq_distances. Same.
 - Pose term: rank(L2) + 0.05 * rank(1 - frequency), not re-ranked, as the released code adds
-  the two ranks. The released code only ranks the previous code last (L2 = inf); here it is
-  excluded outright (it is chosen only when no other code has a usable database position).
-- Ranks are stable (ties go to the lower code id); the released code uses numpy's default
-  (unstable) argsort. Per code the best database position is the first in database order
-  (window, then position) among equal distances, as the released strict `<` scan does.
-- First step: the released code seeds the search with a random database code and its phase
-  (or the previous 4 s window's last output). Here there is no previous code: the L2 rank is
-  0 for every code (not the rank of equal distances, which would favour low ids), the rarity
-  penalty still applies, phase guidance is skipped and the candidate with the smaller combined
-  score is emitted (ties: audio); `step_choice` says 'first'.
-- Query steps run on one global grid (q = 0, 4, 8, ...) over the whole query; the released
-  code restarts the grid in every 4 s query window.
+  the two ranks. Same.
+- Ties (`tie_rank`): Levenshtein over 11 taps takes 12 values, so most audio ranks are ties. Default
+  'min': equal distances share the smallest rank, so the other term decides between them ('average':
+  their mean rank). The released code ranks by argsort(argsort(x)) with numpy's default (unstable)
+  sort: 'argsort'. 'stable' ranks equal values by code id (our earlier default; it favours low ids).
+  The rule applies to the pose, audio, text and rarity ranks. Equal combined scores: under 'min' /
+  'average' the lower pose score (the smoother continuation), then the lower code id; under 'argsort'
+  the first in numpy's default argsort of the combined scores (released); under 'stable' the lower id.
+  Per code the best database position is the first in database order (window, then position) among
+  equal distances, as the released strict `<` scan does. SearchResult.audio_tied / text_tied /
+  step_tied say where a tie rule decided (pipeline.search.ties).
+- Previous code (`previous_code`): excluded outright here (chosen only when no other code has a
+  usable database position); the released code ranks it last (L2 = inf) and it can still win:
+  'ranked_last'.
+- First step (`first_step`): here there is no previous code: the L2 rank is 0 for every code, the
+  rarity penalty still applies, phase guidance is skipped and the candidate with the smaller combined
+  score is emitted (ties: audio); `step_choice` says 'first'. Released ('random_seed'): a random
+  database window and unit j in [0, 390), code j // 30 and phase frames j .. j + 7 stand in for a
+  previous output (a draw with fewer than 5 such frames, where the released code fails, is redrawn);
+  numpy.random.RandomState(seed), as the released script seeds numpy's global generator (123456).
+- Step grid (`step_grid`): one global grid q = 0, 4, 8, ... over the whole query here; the released
+  code restarts it in every 4 s query window, 8 steps of 4 codes with the last cut to 2
+  ('per_window'). The previous code and phase carry over into the next window either way.
+- Short queries and the tail (`tail`): kept here (the last window is padded, a partial last step emits
+  the codes still needed); the released code searches whole 4 s windows only ('drop': the tail is not
+  generated, a query under 4 s is refused).
+- Phase lookup (`phase_index`): here both candidates use their true frames 8p .. 8p + 31. The released
+  code reads a text candidate's phase at int(8p / 398 * 240), about 0.6x its frame (a frame index
+  treated as a unit index), and an audio candidate found at unit u = int(p * 398 / 30) at
+  int(u / 398 * 240), 8p - 1 for most p: 'released'. Either way the previous output's phase is the
+  last frames of the emitted candidate's 8 * step_codes frames from where its phase was read.
+- Ablations: 'audio_only' and 'text_only' take the two best codes by pose + audio (or pose + text) and
+  phase guidance picks between their continuations, as the released 'w/o text' / 'w/o audio'
+  (`use_phase=False` emits the best one). A 'full' search without query text runs exactly that
+  audio-only search and says so (SearchResult.ran_as = 'audio_only').
+- No-phase baseline (`no_phase_rule`): here 'no_phase' emits the audio or the text candidate, whichever
+  has the smaller combined score (ties: audio), which is deterministic. The released code takes the code
+  minimising pose + audio + text and flips a coin between its audio and its text continuation ('coin',
+  drawn from the same generator as the seed).
 - Audio: the released code reads WavLM features by default; here it is always the units.
-- Phase: the released code looks the text candidate's phase up at int(8p / 398 * 240), about
-  0.6x its true frame (it treats a frame index as a unit index); here both candidates use their
-  true frames 8p .. 8p + 31, and the previous output is the emitted continuation's own frames.
-- No-phase baseline: the released code flips a coin between the audio and text continuations
-  of the code minimising pose + audio + text; here 'no_phase' emits the candidate with the
-  smaller combined score (ties: audio), which is deterministic.
-- Codes without a usable database position rank last and are never chosen (the released code
-  would emit nothing for them).
+- Codes without a usable database position rank last and are never chosen (the released code would
+  emit nothing for them).
 
 Exactness: the Levenshtein distances are integers. Text similarities are screened in float32
 and every position within `_TEXT_SCREEN_TOL` of its code's best is recomputed in float64, so
 the per-code best and the ranks are those of float64 cosine distances (float32 rounding alone
 would swap near-equal codes). All float distances (pose L2, text cosine, phase junction) are
 then rounded to a 2**-30 grid (`snap`) before they are compared, so summation-order noise of a
-few ulps cannot split equal contexts or signatures: equal values tie, and ties go to the lower
-code id / the earlier database position / the audio candidate.
+few ulps cannot split equal contexts or signatures: equal values tie, and ties follow the tie rule.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -62,22 +84,32 @@ except ImportError:  # pragma: no cover - exercised only where rapidfuzz is miss
     _rf_levenshtein = None
 
 from pipeline.contract import (
-    AUDIO_GROUPS,
     CODES_PER_WINDOW,
-    FRAMES_PER_CODE,
-    FRAMES_PER_WINDOW,
     N_TAPS,
-    PHASE_CHANNELS,
     STEPS_PER_WINDOW,
     TAP_OFFSETS,
     UNITS_PER_GROUP,
 )
+from pipeline.search.data import PHASE_VALUES, MatchingDatabase, SearchQuery, SearchResult, normalise_rows
+from pipeline.search.options import MODES, TIE_RULES, SearchOptions
+from pipeline.search.ranks import Ranks, best, rank
+from pipeline.search.steps import (
+    JUNCTION_LONG,
+    JUNCTION_SHORT,
+    Seed,
+    continuation_tail,
+    phase_start,
+    released_seed,
+    step_grid,
+)
+from pipeline.search.ties import decided_by_tie
+
+__all__ = [
+    "MODES", "PHASE_VALUES", "TIE_RULES", "MatchingDatabase", "SearchOptions", "SearchQuery", "SearchResult",
+    "database_taps", "levenshtein_matrix", "normalise_rows", "positions_per_window", "query_taps", "search", "snap",
+]
 
 N_SYMBOLS = UNITS_PER_GROUP * UNITS_PER_GROUP
-PHASE_VALUES = 2 * PHASE_CHANNELS  # per frame: 8 phases, then 8 amplitudes
-JUNCTION_LONG = 5
-JUNCTION_SHORT = 3
-MODES = ("full", "audio_only", "text_only", "no_phase", "random")
 
 # float32 dot products of unit vectors of 384 values are off by at most ~384 * 2**-24 ~ 2.3e-5;
 # anything this close to a code's best is recomputed in float64.
@@ -93,145 +125,6 @@ _RAPIDFUZZ_WORKERS = 1
 # Float distances are compared on a 2**-30 grid, so that float64 rounding noise (different
 # summation orders) cannot reorder equal contexts or signatures; far finer than any real gap.
 _GRID = float(2 ** 30)
-
-
-
-
-# ---------------------------------------------------------------------------------------------
-# Data
-
-
-@dataclass
-class MatchingDatabase:
-    """Per 4 s window: codes, units, text contexts, phase and provenance; per code: signature, frequency."""
-
-    codes: np.ndarray  # (W, 30) int16
-    audio_units: np.ndarray  # (W, 398, 2) int16, values in [0, 320)
-    text: np.ndarray  # (W, 30, D) float32, L2-normalised here
-    phase: np.ndarray  # (W, 240, 16) float32
-    take_ids: np.ndarray  # (W,) object
-    start_s: np.ndarray  # (W,) float64
-    signatures: np.ndarray  # (n_codes, K) float32
-    code_frequency: np.ndarray  # (n_codes,) float64
-    # Derived arrays (tap symbols) cached on first use; the arrays above must not be mutated.
-    _cache: dict[Any, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        self.codes = np.ascontiguousarray(self.codes, dtype=np.int16)
-        self.audio_units = np.ascontiguousarray(self.audio_units, dtype=np.int16)
-        self.text = normalise_rows(np.asarray(self.text, dtype=np.float32))
-        self.phase = np.ascontiguousarray(self.phase, dtype=np.float32)
-        self.take_ids = np.asarray(self.take_ids, dtype=object)
-        self.start_s = np.asarray(self.start_s, dtype=np.float64)
-        self.signatures = np.ascontiguousarray(self.signatures, dtype=np.float32)
-        self.code_frequency = np.asarray(self.code_frequency, dtype=np.float64)
-        self._validate()
-
-    @property
-    def n_windows(self) -> int:
-        """Number of 4 s windows."""
-        return int(self.codes.shape[0])
-
-    @property
-    def n_codes(self) -> int:
-        """Codebook size."""
-        return int(self.signatures.shape[0])
-
-    @property
-    def text_dim(self) -> int:
-        """Length of one text-context embedding."""
-        return int(self.text.shape[-1])
-
-    def _validate(self) -> None:
-        w = self.codes.shape[0] if self.codes.ndim == 2 else -1
-        _expect(self.codes, (w, CODES_PER_WINDOW), "codes")
-        if w < 1:
-            raise ValueError("MatchingDatabase needs at least one window")
-        _expect(self.audio_units, (w, STEPS_PER_WINDOW, AUDIO_GROUPS), "audio_units")
-        if self.text.ndim != 3 or self.text.shape[:2] != (w, CODES_PER_WINDOW):
-            raise ValueError(f"text must be ({w}, {CODES_PER_WINDOW}, D), got {self.text.shape}")
-        _expect(self.phase, (w, FRAMES_PER_WINDOW, PHASE_VALUES), "phase")
-        _expect(self.take_ids, (w,), "take_ids")
-        _expect(self.start_s, (w,), "start_s")
-        if self.signatures.ndim != 2 or self.signatures.shape[0] < 1:
-            raise ValueError(f"signatures must be (n_codes, K), got {self.signatures.shape}")
-        _expect(self.code_frequency, (self.signatures.shape[0],), "code_frequency")
-        if self.codes.min() < 0 or self.codes.max() >= self.n_codes:
-            raise ValueError(f"codes must lie in [0, {self.n_codes})")
-        if self.audio_units.min() < 0 or self.audio_units.max() >= UNITS_PER_GROUP:
-            raise ValueError(f"audio_units must lie in [0, {UNITS_PER_GROUP})")
-
-
-@dataclass
-class SearchQuery:
-    """New speech: units of its own 4 s windows (last one padded), optional per-code text contexts."""
-
-    audio_units: np.ndarray  # (Wq, 398, 2)
-    text: np.ndarray | None  # (Nq, D) or None
-    n_codes: int  # Nq <= 30 * Wq
-
-    def __post_init__(self) -> None:
-        self.audio_units = np.ascontiguousarray(self.audio_units, dtype=np.int16)
-        wq = self.audio_units.shape[0] if self.audio_units.ndim == 3 else -1
-        _expect(self.audio_units, (wq, STEPS_PER_WINDOW, AUDIO_GROUPS), "query audio_units")
-        if wq < 1:
-            raise ValueError("a query needs at least one (padded) 4 s window of units")
-        if self.audio_units.min() < 0 or self.audio_units.max() >= UNITS_PER_GROUP:
-            raise ValueError(f"query audio_units must lie in [0, {UNITS_PER_GROUP})")
-        self.n_codes = int(self.n_codes)
-        if not 0 <= self.n_codes <= wq * CODES_PER_WINDOW:
-            raise ValueError(f"n_codes must lie in [0, {wq * CODES_PER_WINDOW}] for {wq} windows")
-        if self.text is not None:
-            self.text = np.asarray(self.text, dtype=np.float32)
-            if self.text.ndim != 2 or self.text.shape[0] != self.n_codes:
-                raise ValueError(f"query text must be ({self.n_codes}, D), got {self.text.shape}")
-
-
-@dataclass
-class SearchOptions:
-    """Search switches: step size, rarity weight, terms, baseline mode, control mask, substitutions."""
-
-    step_codes: int = 4
-    rarity_weight: float = 0.05
-    use_text: bool = True
-    use_phase: bool = True
-    mode: str = "full"  # 'full' | 'audio_only' | 'text_only' | 'no_phase' | 'random'
-    window_mask: np.ndarray | None = None  # (W,) bool, True = usable
-    substitutions: dict[int, int] = field(default_factory=dict)  # applied to emitted codes only
-    seed: int = 0  # used by mode='random'
-
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if not 1 <= int(self.step_codes) < CODES_PER_WINDOW:
-            raise ValueError(f"step_codes must lie in [1, {CODES_PER_WINDOW - 1}]")
-        self.step_codes = int(self.step_codes)
-
-
-@dataclass
-class SearchResult:
-    """Emitted codes with their database origin, and per-step choices and candidates."""
-
-    codes: np.ndarray  # (Nq,) int64, after substitution
-    window: np.ndarray  # (Nq,) int64, database window of each output code
-    position: np.ndarray  # (Nq,) int64, code position inside that window
-    step_choice: np.ndarray  # (n_steps,) str: 'audio' | 'text' | 'random' | 'first'
-    audio_candidates: np.ndarray  # (n_steps, 2) int64 (window, position); -1 when not computed
-    text_candidates: np.ndarray  # (n_steps, 2) int64 (window, position); -1 when not computed
-    step_query_position: np.ndarray  # (n_steps,) int64, query code index q of each step
-
-
-def _expect(array: np.ndarray, shape: tuple[int, ...], name: str) -> None:
-    if array.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
-
-
-def normalise_rows(x: np.ndarray) -> np.ndarray:
-    """L2-normalise along the last axis in float32; all-zero rows stay zero."""
-    x = np.asarray(x, dtype=np.float32)
-    norm = np.sqrt(np.einsum("...d,...d->...", x, x, dtype=np.float64))
-    scale = np.divide(1.0, norm, out=np.zeros_like(norm), where=norm > 0).astype(np.float32)
-    return x * scale[..., None]  # float32 throughout: the 16x benchmark database is 1.7 GB of text
 
 
 # ---------------------------------------------------------------------------------------------
@@ -383,27 +276,22 @@ def _position_index(db: MatchingDatabase, usable: np.ndarray, step_codes: int) -
 
 @dataclass
 class _TermTable:
-    """Per step and code: best distance (inf where the code has no position) and its flat position."""
+    """Per step and code: best distance (inf where the code has no position), its flat position, its rank."""
 
     distance: np.ndarray  # (n_steps, n_codes) float64
     position: np.ndarray  # (n_steps, n_codes) int64, -1 where none
-    rank: np.ndarray  # (n_steps, n_codes) int64
-
-
-def _stable_rank(x: np.ndarray) -> np.ndarray:
-    """argsort(argsort(x)) along the last axis with stable sorts (ties: lower index first)."""
-    return np.argsort(np.argsort(x, axis=-1, kind="stable"), axis=-1, kind="stable")
+    rank: Ranks  # (n_steps, n_codes) under the search's tie rule
 
 
 def _table(
-    dist: np.ndarray, idx: np.ndarray, inverse: np.ndarray, index: _PositionIndex, n_codes: int
+    dist: np.ndarray, idx: np.ndarray, inverse: np.ndarray, index: _PositionIndex, n_codes: int, tie_rank: str
 ) -> _TermTable:
     n_steps = len(inverse)
     distance = np.full((n_steps, n_codes), np.inf)
     position = np.full((n_steps, n_codes), -1, dtype=np.int64)
     distance[:, index.present] = dist[inverse]
     position[:, index.present] = index.flat[idx[inverse]]
-    return _TermTable(distance, position, _stable_rank(distance))
+    return _TermTable(distance, position, rank(distance, tie_rank))
 
 
 def _row_blocks(n_rows: int, n_cols: int) -> range:
@@ -412,7 +300,8 @@ def _row_blocks(n_rows: int, n_cols: int) -> range:
 
 
 def _audio_table(
-    db: MatchingDatabase, query: SearchQuery, steps: np.ndarray, index: _PositionIndex, step_codes: int
+    db: MatchingDatabase, query: SearchQuery, steps: np.ndarray, index: _PositionIndex, step_codes: int,
+    tie_rank: str = "min",
 ) -> _TermTable:
     q_taps = query_taps(query.audio_units, query.n_codes)[steps]
     unique, inverse = np.unique(q_taps, axis=0, return_inverse=True)  # silence repeats one row
@@ -427,7 +316,7 @@ def _audio_table(
         key = d.astype(key_type, copy=False) * key_type(n)
         key += ramp
         best_key[r:r + len(d)] = np.minimum.reduceat(key, index.starts, axis=1)
-    return _table(best_key // n, best_key % n, inverse.ravel(), index, db.n_codes)
+    return _table(best_key // n, best_key % n, inverse.ravel(), index, db.n_codes, tie_rank)
 
 
 def snap(x: np.ndarray | float) -> np.ndarray:
@@ -454,7 +343,7 @@ def _screen_text(q32: np.ndarray, flat_text: np.ndarray, rows: np.ndarray, index
 
 
 def _text_table(
-    db: MatchingDatabase, query: SearchQuery, steps: np.ndarray, index: _PositionIndex
+    db: MatchingDatabase, query: SearchQuery, steps: np.ndarray, index: _PositionIndex, tie_rank: str = "min"
 ) -> _TermTable:
     unique, inverse = np.unique(query.text[steps], axis=0, return_inverse=True)
     q64 = _unit_queries(unique)
@@ -473,7 +362,8 @@ def _text_table(
     is_best = dist == np.repeat(g_best, g_counts)
     first = np.minimum.reduceat(np.where(is_best, np.arange(len(col)), len(col)), g_starts)
     shape = (len(unique), len(index.starts))
-    return _table(g_best.reshape(shape), col[first].reshape(shape), inverse.ravel(), index, db.n_codes)
+    return _table(g_best.reshape(shape), col[first].reshape(shape), inverse.ravel(), index, db.n_codes,
+                  tie_rank)
 
 
 def _exact_similarity(
@@ -491,64 +381,123 @@ def _exact_similarity(
     return out
 
 
+
 # ---------------------------------------------------------------------------------------------
 # Step loop
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """What a search runs: its terms, and how a step chooses among their candidates."""
+
+    ran_as: str  # 'full' | 'audio_only' | 'text_only' | 'no_phase' | '<modality>_only_no_phase' | 'random'
+    audio: bool
+    text: bool
+    phase: bool  # phase guidance picks between candidates
+    top2: str | None  # 'audio' | 'text': phase picks between the two best codes of this modality
+
+
+def _plan(db: MatchingDatabase, query: SearchQuery, options: SearchOptions) -> _Plan:
+    if options.mode == "random":
+        return _Plan("random", False, False, False, None)
+    text = _text_enabled(db, query, options)
+    phase = options.use_phase and options.mode != "no_phase"
+    if options.mode == "text_only":
+        return _Plan("text_only" if phase else "text_only_no_phase", False, True, phase, "text" if phase else None)
+    if not text:  # 'audio_only', and 'full' / 'no_phase' without query text: the audio term is all that is left
+        return _Plan("audio_only" if phase else "audio_only_no_phase", True, False, phase, "audio" if phase else None)
+    return _Plan("full" if phase else "no_phase", True, True, phase, None)
+
+
 @dataclass
 class _Candidate:
-    """A database position with its continuation, and the combined score that chose it."""
+    """A database position with its continuation, the code there and the combined score that chose it."""
 
+    modality: str  # 'audio' | 'text'
+    code: int
     window: int
     position: int
     score: float
+    phase_start: int  # first phase frame read for it (true frame or the released lookup)
 
 
 @dataclass
 class _StepState:
-    """What the next step needs from the last emitted continuation."""
+    """What the next step needs from the last emitted continuation (or the released seed)."""
 
     code: int | None = None  # last emitted code (before substitution)
-    window: int = -1
-    position: int = -1
+    tail: np.ndarray | None = None  # (5, 16) its last phase frames; None before the first step
 
 
-def _pose_scores(signatures: np.ndarray, rarity: np.ndarray, prev_code: int | None) -> np.ndarray:
-    """rank(L2 to the previous code) + rarity term; the L2 rank is 0 for all codes at the start."""
+def _scaled(r: Ranks, weight: float) -> Ranks:
+    value = weight * r.value
+    if r.low is r.value:
+        return Ranks(value, value, value)
+    return Ranks(value, weight * r.low, weight * r.high)
+
+
+def _plus(a: Ranks, b: Ranks) -> Ranks:
+    value = a.value + b.value
+    if a.low is a.value and b.low is b.value:  # no order involved: one array serves as all three
+        return Ranks(value, value, value)
+    return Ranks(value, a.low + b.low, a.high + b.high)
+
+
+def _pose_scores(signatures: np.ndarray, rarity: Ranks, prev_code: int | None, tie_rank: str) -> Ranks:
+    """rank(L2 to the previous code, which gets inf) + rarity term; the L2 rank is 0 for all codes at the start."""
     if prev_code is None:
-        return 0.0 + rarity
+        return rarity
     diff = signatures - signatures[prev_code]
     dist = snap(np.sqrt((diff * diff).sum(axis=1)))
     dist[prev_code] = np.inf
-    return _stable_rank(dist) + rarity
+    return _plus(rank(dist, tie_rank), rarity)
 
 
-def _candidate(
-    table: _TermTable | None, pose: np.ndarray, step: int, available: np.ndarray,
-    prev_code: int | None, n_pos: int,
-) -> _Candidate | None:
-    """Lowest pose + term score among available codes other than the previous (lowest id on ties)."""
-    if table is None:
-        return None
-    score = pose + table.rank[step]
+def _allowed(available: np.ndarray, prev_code: int | None, previous_code: str) -> np.ndarray:
+    """Codes a step may choose: those with a database position, less the previous one unless 'ranked_last'."""
+    if prev_code is None or previous_code == "ranked_last":
+        return available
     allowed = available.copy()
-    if prev_code is not None:
-        allowed[prev_code] = False
+    allowed[prev_code] = False
     # the previous code is chosen only when it is the one code left with a database position
-    code = int(np.argmin(np.where(allowed, score, np.inf))) if allowed.any() else int(prev_code)
-    window, position = divmod(int(table.position[step, code]), n_pos)
-    return _Candidate(window, position, float(score[code]))
+    return allowed if allowed.any() else available
 
 
-def _junction_distance(
-    phase: np.ndarray, prev: _StepState, cand: _Candidate, step_codes: int
-) -> float:
-    """Cosine distance of (prev last 5 + cand first 3) vs (prev last 3 + cand first 5) frames."""
-    end = FRAMES_PER_CODE * (prev.position + step_codes)  # prev continuation is 8p .. end - 1
-    start = FRAMES_PER_CODE * cand.position
-    before, after = phase[prev.window], phase[cand.window]
-    a = np.concatenate([before[end - JUNCTION_LONG:end], after[start:start + JUNCTION_SHORT]])
-    b = np.concatenate([before[end - JUNCTION_SHORT:end], after[start:start + JUNCTION_LONG]])
+def _row_of(table: _TermTable, s: int) -> Ranks:
+    r = table.rank
+    if r.low is r.value:
+        row = r.value[s]
+        return Ranks(row, row, row)
+    return Ranks(r.value[s], r.low[s], r.high[s])
+
+
+def _top(
+    terms: list[Ranks], pose: Ranks, allowed: np.ndarray, tie_rank: str, k: int
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(up to k best codes, their combined scores, whether a tie rule decided them) for pose + sum(terms)."""
+    total = pose
+    for t in terms:
+        total = _plus(total, t)
+    top = best(total.value, allowed, pose.value, tie_rank, k)
+    return top, total.value, decided_by_tie(total.low, total.high, allowed, top)
+
+
+def _candidates(
+    table: _TermTable, modality: str, s: int, top: np.ndarray, score: np.ndarray, n_pos: int, phase_index: str
+) -> list[_Candidate]:
+    out = []
+    for code in top:
+        window, position = divmod(int(table.position[s, code]), n_pos)
+        out.append(_Candidate(modality, int(code), window, position, float(score[code]),
+                              phase_start(position, modality, phase_index)))
+    return out
+
+
+def _junction_distance(phase: np.ndarray, tail: np.ndarray, cand: _Candidate) -> float:
+    """Cosine distance of (prev last 5 + cand first 3) vs (prev last 3 + cand first 5) phase frames."""
+    after = phase[cand.window, cand.phase_start:cand.phase_start + JUNCTION_LONG]
+    a = np.concatenate([tail[-JUNCTION_LONG:], after[:JUNCTION_SHORT]])
+    b = np.concatenate([tail[-JUNCTION_SHORT:], after[:JUNCTION_LONG]])
     a, b = a.astype(np.float64).ravel(), b.astype(np.float64).ravel()
     na, nb = np.sqrt((a * a).sum()), np.sqrt((b * b).sum())
     if na == 0 or nb == 0:
@@ -556,33 +505,101 @@ def _junction_distance(
     return float(snap(1.0 - (a * b).sum() / (na * nb)))
 
 
-def _choose(
-    options: SearchOptions, state: _StepState, phase: np.ndarray,
-    audio: _Candidate | None, text: _Candidate | None,
-) -> tuple[str, str]:
-    """(step label, emitted candidate 'audio'|'text') by mode, combined score or phase junction."""
-    if text is None:
-        return "audio", "audio"
-    if audio is None:
-        return "text", "text"
-    by_score = "text" if text.score < audio.score else "audio"
-    if options.mode == "no_phase" or not options.use_phase:
-        return by_score, by_score
-    if state.code is None:
-        return "first", by_score
-    d_audio = _junction_distance(phase, state, audio, options.step_codes)
-    d_text = _junction_distance(phase, state, text, options.step_codes)
-    pick = "text" if d_text < d_audio else "audio"
-    return pick, pick
+@dataclass
+class _Step:
+    """One step's outcome."""
+
+    chosen: _Candidate
+    label: str  # 'audio' | 'text' | 'first'
+    audio: _Candidate | None = None
+    text: _Candidate | None = None
+    runner_up: _Candidate | None = None
+    picked_runner_up: bool = False
+    audio_tied: bool = False
+    text_tied: bool = False
+
+    @property
+    def tied(self) -> bool:
+        """Whether a tie rule decided the emitted candidate."""
+        return self.audio_tied if self.chosen.modality == "audio" else self.text_tied
+
+
+class _Stepper:
+    """Runs the per-step part of the search: pose term, candidates, phase guidance."""
+
+    def __init__(self, db: MatchingDatabase, options: SearchOptions, plan: _Plan, index: _PositionIndex,
+                 audio: _TermTable | None, text: _TermTable | None, rs: np.random.RandomState | None):
+        self.db, self.options, self.plan, self.n_pos = db, options, plan, index.n_pos
+        self.audio, self.text, self.rs = audio, text, rs
+        self.available = np.zeros(db.n_codes, dtype=bool)
+        self.available[index.present] = True
+        freq_rank = rank(1.0 - db.code_frequency, options.tie_rank)
+        self.rarity = _scaled(freq_rank, options.rarity_weight)
+        self.signatures = db.signatures.astype(np.float64)
+        self._pose: dict[int | None, Ranks] = {}  # the pose term depends on the previous code only
+
+    def pose(self, prev_code: int | None) -> Ranks:
+        """Pose scores after `prev_code` (cached: a search often returns to a code)."""
+        if prev_code not in self._pose:
+            self._pose[prev_code] = _pose_scores(self.signatures, self.rarity, prev_code, self.options.tie_rank)
+        return self._pose[prev_code]
+
+    def step(self, s: int, state: _StepState) -> _Step:
+        """Choose step s's continuation after `state`."""
+        o = self.options
+        pose = self.pose(state.code)
+        allowed = _allowed(self.available, state.code, o.previous_code)
+        if self.plan.ran_as == "no_phase" and o.no_phase_rule == "coin":
+            return self._coin(s, pose, allowed)
+        k = 2 if self.plan.top2 else 1
+        out = {}
+        for name, table in (("audio", self.audio), ("text", self.text)):
+            if table is not None:
+                top, score, tied = _top([_row_of(table, s)], pose, allowed, o.tie_rank, k)
+                out[name] = (_candidates(table, name, s, top, score, self.n_pos, o.phase_index), tied)
+        if self.plan.top2:
+            return self._pick_of_two(self.plan.top2, *out[self.plan.top2], state)
+        a, a_tied = out.get("audio", ([None], False))
+        t, t_tied = out.get("text", ([None], False))
+        chosen, label = self._pick(a[0], t[0], state)
+        return _Step(chosen, label, a[0], t[0], audio_tied=a_tied, text_tied=t_tied)
+
+    def _pick(self, a: _Candidate | None, t: _Candidate | None, state: _StepState) -> tuple[_Candidate, str]:
+        if t is None:
+            return a, "audio"
+        if a is None:
+            return t, "text"
+        by_score = t if t.score < a.score else a
+        if not self.plan.phase:
+            return by_score, by_score.modality
+        if state.tail is None:
+            return by_score, "first"
+        d_audio = _junction_distance(self.db.phase, state.tail, a)
+        d_text = _junction_distance(self.db.phase, state.tail, t)
+        pick = t if d_text < d_audio else a
+        return pick, pick.modality
+
+    def _pick_of_two(self, modality: str, cands: list[_Candidate], tied: bool, state: _StepState) -> _Step:
+        first, second = cands[0], (cands[1] if len(cands) > 1 else None)
+        runner = False
+        if second is not None and state.tail is not None:
+            d_first = _junction_distance(self.db.phase, state.tail, first)
+            runner = _junction_distance(self.db.phase, state.tail, second) < d_first
+        return _Step(second if runner else first, modality, runner_up=second, picked_runner_up=runner,
+                     **{modality: first, f"{modality}_tied": tied})
+
+    def _coin(self, s: int, pose: Ranks, allowed: np.ndarray) -> _Step:
+        """Released no-phase step: the best code by pose + audio + text, a coin picks its audio or text position."""
+        o = self.options
+        top, score, tied = _top([_row_of(self.audio, s), _row_of(self.text, s)], pose, allowed, o.tie_rank, 1)
+        a = _candidates(self.audio, "audio", s, top, score, self.n_pos, o.phase_index)[0]
+        t = _candidates(self.text, "text", s, top, score, self.n_pos, o.phase_index)[0]
+        chosen = a if self.rs.rand() > 0.5 else t
+        return _Step(chosen, chosen.modality, a, t, audio_tied=tied, text_tied=tied)
 
 
 # ---------------------------------------------------------------------------------------------
 # Entry point
-
-
-def _step_grid(n_codes: int, step_codes: int) -> tuple[np.ndarray, np.ndarray]:
-    q = np.arange(0, n_codes, step_codes, dtype=np.int64)
-    return q, np.minimum(step_codes, n_codes - q)
 
 
 def _usable_windows(db: MatchingDatabase, mask: np.ndarray | None) -> np.ndarray:
@@ -616,6 +633,10 @@ def _apply_substitutions(codes: np.ndarray, subs: dict[int, int], n_codes: int) 
     return out
 
 
+def _pair(c: _Candidate | None) -> tuple[int, int]:
+    return (c.window, c.position) if c is not None else (-1, -1)
+
+
 @dataclass
 class _Output:
     """Result arrays filled step by step."""
@@ -623,9 +644,7 @@ class _Output:
     codes: np.ndarray
     window: np.ndarray
     position: np.ndarray
-    choice: list[str] = field(default_factory=list)
-    audio: list[tuple[int, int]] = field(default_factory=list)
-    text: list[tuple[int, int]] = field(default_factory=list)
+    steps: list[_Step | None] = field(default_factory=list)  # None: a random step
 
     @classmethod
     def empty(cls, n: int) -> _Output:
@@ -638,34 +657,41 @@ class _Output:
         self.window[q:q + k] = window
         self.position[q:q + k] = position + np.arange(k)
 
-    def result(self, db: MatchingDatabase, options: SearchOptions, q: np.ndarray) -> SearchResult:
+    def result(self, db: MatchingDatabase, options: SearchOptions, q: np.ndarray, plan: _Plan,
+               seed: Seed | None = None) -> SearchResult:
         """Freeze into a SearchResult, substitutions applied."""
-        def pairs(x: list[tuple[int, int]]) -> np.ndarray:
-            return np.asarray(x, dtype=np.int64).reshape(len(q), 2)
+        st = self.steps
+
+        def pairs(get) -> np.ndarray:
+            return np.asarray([_pair(get(x)) if x else (-1, -1) for x in st], dtype=np.int64).reshape(len(q), 2)
+
+        def flags(get) -> np.ndarray:
+            return np.asarray([bool(get(x)) if x else False for x in st], dtype=bool)
 
         return SearchResult(
             codes=_apply_substitutions(self.codes, options.substitutions, db.n_codes),
             window=self.window, position=self.position,
-            step_choice=np.asarray(self.choice, dtype="<U6"),
-            audio_candidates=pairs(self.audio), text_candidates=pairs(self.text),
-            step_query_position=q,
+            step_choice=np.asarray([x.label if x else "random" for x in st], dtype="<U6"),
+            audio_candidates=pairs(lambda x: x.audio), text_candidates=pairs(lambda x: x.text),
+            step_query_position=q, ran_as=plan.ran_as, tie_rank=options.tie_rank,
+            runner_up=pairs(lambda x: x.runner_up), picked_runner_up=flags(lambda x: x.picked_runner_up),
+            audio_tied=flags(lambda x: x.audio_tied), text_tied=flags(lambda x: x.text_tied),
+            step_tied=flags(lambda x: x.tied), seed=None if seed is None else (seed.window, seed.unit),
         )
 
 
 def _random_search(
     db: MatchingDatabase, usable: np.ndarray, q: np.ndarray, k: np.ndarray, options: SearchOptions,
-    n_codes: int,
+    n_out: int, plan: _Plan,
 ) -> SearchResult:
     rng = np.random.default_rng(options.seed)
     windows = np.flatnonzero(usable)[rng.integers(0, int(usable.sum()), size=len(q))]
     positions = rng.integers(0, positions_per_window(options.step_codes), size=len(q))
-    out = _Output.empty(n_codes)
+    out = _Output.empty(n_out)
     for s in range(len(q)):
         out.emit(db, int(q[s]), int(k[s]), int(windows[s]), int(positions[s]))
-        out.choice.append("random")
-        out.audio.append((-1, -1))
-        out.text.append((-1, -1))
-    return out.result(db, options, q)
+        out.steps.append(None)
+    return out.result(db, options, q, plan)
 
 
 def search(
@@ -674,30 +700,28 @@ def search(
     """Run the motion-matching search of `query` against `db` (audio/text terms for all steps at once)."""
     options = SearchOptions() if options is None else options
     usable = _usable_windows(db, options.window_mask)
-    q, k = _step_grid(query.n_codes, options.step_codes)
-    text_on = options.mode != "random" and _text_enabled(db, query, options)
+    plan = _plan(db, query, options)
+    q, k, n_out = step_grid(query.n_codes, options.step_codes, options.step_grid, options.tail)
     if len(q) == 0:  # under 8/60 s of speech: nothing to emit
-        return _Output.empty(0).result(db, options, q)
-    if options.mode == "random":
-        return _random_search(db, usable, q, k, options, query.n_codes)
+        return _Output.empty(0).result(db, options, q, plan)
+    if plan.ran_as == "random":
+        return _random_search(db, usable, q, k, options, n_out, plan)
     index = _position_index(db, usable, options.step_codes)
-    available = np.zeros(db.n_codes, dtype=bool)
-    available[index.present] = True
-    audio = None if options.mode == "text_only" else _audio_table(db, query, q, index, options.step_codes)
-    text = _text_table(db, query, q, index) if text_on else None
-    rarity = options.rarity_weight * _stable_rank(1.0 - db.code_frequency)
-    signatures = db.signatures.astype(np.float64)
-    out, state = _Output.empty(query.n_codes), _StepState()
+    audio = _audio_table(db, query, q, index, options.step_codes, options.tie_rank) if plan.audio else None
+    text = _text_table(db, query, q, index, options.tie_rank) if plan.text else None
+    coin = plan.ran_as == "no_phase" and options.no_phase_rule == "coin"
+    seeded = options.first_step == "random_seed"
+    # One generator for the seed and then the coins, in the released script's order of draws.
+    rs = np.random.RandomState(options.seed) if seeded or coin else None
+    stepper = _Stepper(db, options, plan, index, audio, text, rs)
+    seed = released_seed(db.codes, db.phase, usable, rs, plan.phase) if seeded else None
+    state = _StepState() if seed is None else _StepState(seed.code, seed.tail)
+    out = _Output.empty(n_out)
     for s in range(len(q)):
-        pose = _pose_scores(signatures, rarity, state.code)
-        cand_a = _candidate(audio, pose, s, available, state.code, index.n_pos)
-        cand_t = _candidate(text, pose, s, available, state.code, index.n_pos)
-        label, pick = _choose(options, state, db.phase, cand_a, cand_t)
-        chosen = cand_a if pick == "audio" else cand_t
-        out.emit(db, int(q[s]), int(k[s]), chosen.window, chosen.position)
-        out.choice.append(label)
-        out.audio.append((cand_a.window, cand_a.position) if cand_a else (-1, -1))
-        out.text.append((cand_t.window, cand_t.position) if cand_t else (-1, -1))
-        state = _StepState(int(db.codes[chosen.window, chosen.position + k[s] - 1]),
-                           chosen.window, chosen.position)
-    return out.result(db, options, q)
+        step = stepper.step(s, state)
+        c = step.chosen
+        out.emit(db, int(q[s]), int(k[s]), c.window, c.position)
+        out.steps.append(step)
+        tail = continuation_tail(db.phase, c.window, c.phase_start, options.step_codes) if plan.phase else None
+        state = _StepState(int(db.codes[c.window, c.position + k[s] - 1]), tail)
+    return out.result(db, options, q, plan, seed)

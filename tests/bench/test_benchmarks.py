@@ -48,6 +48,11 @@ def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path):
     if bench == "parse_bvh.py":
         assert "skeleton: " + str(shared_dir / "fixtures/beat/synthetic") in out
         assert summary["frames"] == 120
+    if bench == "encoders.py":  # the unit report on the demo corpus and on the real BEAT speech
+        for corpus in ("demo", "beat"):
+            for model in ("w2v", "mfcc"):
+                assert 1 <= summary[f"{corpus}_{model}_g0_used"] <= 320
+                assert 0 <= summary[f"{corpus}_{model}_both_mi_bits"] <= summary[f"{corpus}_{model}_phone_entropy_bits"]
 
 
 @pytest.mark.parametrize("bench", BENCHES)
@@ -57,3 +62,6 @@ def test_bench_runs_tiny_without_shared(bench, tmp_path):
     if bench == "parse_bvh.py":  # the packaged BEAT skeleton stands in for the shared fixture
         assert "skeleton: pipeline.beat.skeleton.beat_skeleton(2) (no shared fixture)" in out
         assert summary["frames"] == 120
+    if bench == "encoders.py":  # the demo corpus part runs anyway; the BEAT part says why it is skipped
+        assert "demo_w2v_over_mfcc_both_excess_bits" in summary and "beat_w2v_g0_used" not in summary
+        assert "units vs phones, beat: skipped, no BEAT fixtures" in out

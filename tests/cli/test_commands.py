@@ -58,7 +58,8 @@ def test_train_prints_the_new_encoder_and_records_it(trained, capsys):
     root, wh, fixture_ids = trained
     takes = source_takes(root)
     capsys.readouterr()
-    assert main(["train", "--warehouse", str(wh), "--kind", "gesture", "--steps", "7", "--seed", "3", "--quiet"]) == 0
+    assert main(["train", "--warehouse", str(wh), "--kind", "gesture", "--steps", "7", "--seed", "3", "--quiet",
+                 "--option", "encode_scope=take"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert len(out) == 1 and re.fullmatch(r"gesture\tvq-[0-9a-f]{12}", out[0]), out
     new_id = out[0].split("\t")[1]
@@ -71,7 +72,20 @@ def test_train_prints_the_new_encoder_and_records_it(trained, capsys):
     assert row["train_frames"] == sum(round(seconds * 60) for _, seconds in train_takes)  # 60 fps poses
     config = json.loads(row["config_json"])
     assert config["steps"] == 7 and config["seed"] == 3
+    assert config["encode_scope"] == "take" and config["signature_space"] == "normalised"  # one option, one field
     assert (wh / row["checkpoint"]).is_file()
+
+
+def test_train_refuses_options_it_cannot_apply(trained, capsys):
+    _, wh, _ = trained
+    capsys.readouterr()
+    assert main(["train", "--warehouse", str(wh), "--option", "encode_scope=take", "--quiet"]) == 2
+    assert "one --kind" in capsys.readouterr().err
+    assert main(["train", "--warehouse", str(wh), "--kind", "phase", "--option", "latent_norm=false"]) == 2
+    err = capsys.readouterr().err
+    assert "latent_norm" in err and "latent_batchnorm" in err  # the unknown field, and the fields there are
+    assert main(["train", "--warehouse", str(wh), "--kind", "phase", "--option", "latent_batchnorm=maybe"]) == 2
+    assert "expected a bool" in capsys.readouterr().err
 
 
 def test_encode_writes_codes_of_the_newest_encoder_once(trained, capsys):
@@ -129,11 +143,16 @@ def test_evaluate_prints_table_3_and_writes_evaluations(searchable, capsys):
     assert main(["evaluate", "--warehouse", str(wh), "--split", "test", "--max-seconds", "8.5"]) == 0
     table = capsys.readouterr().out
     names = [line.split("|")[0].strip() for line in table.splitlines() if "|" in line]
-    assert names == ["Name", "Ground Truth", *METHODS]
-    rows = [r for r in sql_json(wh, "SELECT evaluation_id, speaker_id, method, n_sequences, jerk_mean, diversity "
-                                    "FROM evaluations ORDER BY method", capsys) if r["evaluation_id"] not in earlier]
+    # one table per protocol (genea, repr, beat); the fixture's audio units are vq-wav2vec, so `qpgesture`
+    assert names == ["Name", "Ground Truth", *METHODS] * 3
+    rows = [r for r in sql_json(wh, "SELECT evaluation_id, speaker_id, method, protocol, n_sequences, jerk_mean, "
+                                    "audio_encoder_kind FROM evaluations ORDER BY method", capsys)
+            if r["evaluation_id"] not in earlier]
     test_takes = [takes[t] for t in takes if SPLIT[t] == "test"]
-    assert sorted(r["method"] for r in rows) == sorted(["ground_truth", *METHODS])
+    assert sorted((r["method"], r["protocol"]) for r in rows) == sorted(
+        (m, p) for m in ["ground_truth", *METHODS] for p in ("genea", "repr", "beat"))
+    assert {r["audio_encoder_kind"] for r in rows} == {"audio_units_vqwav2vec"}
     assert {r["speaker_id"] for r in rows} == {speaker for speaker, _ in test_takes} == {2}
     assert all(r["n_sequences"] == len(test_takes) for r in rows)
-    assert all(r["jerk_mean"] > 0 for r in rows)
+    assert all(r["jerk_mean"] > 0 for r in rows if r["protocol"] != "beat")
+    assert all(r["jerk_mean"] is None for r in rows if r["protocol"] == "beat")  # not a BEAT metric

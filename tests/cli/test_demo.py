@@ -38,7 +38,8 @@ def test_a_small_demo_runs_the_whole_pipeline(tmp_path, prefect_harness):
     assert bvh.fps == 60 and bvh.n_frames == math.ceil(held_out.frames / held_out.samplerate * 60)
     assert bvh.n_channels == read_bvh(wh / "demo_corpus" / "2" / "2_scott_0_1_1.bvh").n_channels
 
-    names = [line.split("|")[0].strip() for line in out.stdout.splitlines() if line.count("|") >= 7]
+    # the GENEA protocol's table (8 columns); the repr and beat tables follow it with 11 and 4
+    names = [line.split("|")[0].strip() for line in out.stdout.splitlines() if line.count("|") == 7]
     assert names == ["Name", "Ground Truth", "qpgesture", "random", "audio_only", "text_only", "no_phase"]
     assert "encoders: gesture vq-" in out.stdout
     steps = query(Warehouse(wh), "SELECT kind, json_extract(config_json, '$.steps')::INT AS steps FROM encoders "

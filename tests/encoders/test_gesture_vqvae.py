@@ -8,7 +8,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from pipeline.contract import POSE_DIM
+from pipeline.contract import FRAMES_PER_WINDOW, POSE_DIM
 from pipeline.encoders.gesture_vqvae import (
     SIGNATURE_REPEATS,
     EMACodebook,
@@ -18,10 +18,12 @@ from pipeline.encoders.gesture_vqvae import (
     decode_codes,
     encode_takes,
     fit_normalizer,
+    signatures_as_features,
     state_for_checkpoint,
     train_vqvae,
     trained_from_checkpoint,
     window_batches,
+    window_plan,
 )
 
 TINY = dataclasses.replace(VQVAEConfig.small(), n_codes=32, code_dim=16, width=32, window=32, stride=16,
@@ -68,6 +70,19 @@ def test_config_profiles_and_dict_round_trip():
         VQVAEConfig.from_dict({**paper.to_dict(), "bogus": 1})
     with pytest.raises(ValueError, match="multiple of 8"):
         VQVAEConfig(window=60)
+    # the released definitions by default; the earlier ones one field away
+    assert (paper.encode_scope, paper.signature_space) == ("window", "normalised")
+    with pytest.raises(ValueError, match="encode_scope"):
+        VQVAEConfig(encode_scope="halo")
+    with pytest.raises(ValueError, match="signature_space"):
+        VQVAEConfig(signature_space="raw")
+
+
+def test_stored_config_without_the_fields_restores_the_earlier_behaviour():
+    stored = {k: v for k, v in TINY.to_dict().items() if k not in ("encode_scope", "signature_space")}
+    old = VQVAEConfig.from_dict(stored)
+    assert (old.encode_scope, old.signature_space) == ("take", "features")
+    assert old == dataclasses.replace(TINY, encode_scope="take", signature_space="features")
 
 
 def test_normalizer_matches_numpy_and_clips_std():
@@ -204,13 +219,13 @@ def test_too_short_takes_are_rejected():
 
 # ---------------------------------------------------------------- inference
 
-def test_encode_takes_equals_model_encode(trained, takes):
+def test_take_scope_equals_model_encode_of_the_whole_take(trained, takes):
     long_take = smooth_rotations(2005, 9)
     tiny_take = smooth_rotations(5, 10)
     all_takes = [*takes, long_take, tiny_take]
     # chunk_frames=256 cuts the long takes into overlapping chunks; the default encodes most whole
-    for codes in (encode_takes(trained, all_takes, chunk_frames=256, batch_frames=2000),
-                  encode_takes(trained, all_takes)):
+    for codes in (encode_takes(trained, all_takes, chunk_frames=256, batch_frames=2000, scope="take"),
+                  encode_takes(trained, all_takes, scope="take")):
         assert [len(c) for c in codes] == [len(t) // 8 for t in all_takes]
         for take, c in zip(all_takes[:-1], codes[:-1]):
             x = torch.from_numpy(trained.normalise(take[: len(take) // 8 * 8]))[None]
@@ -218,6 +233,55 @@ def test_encode_takes_equals_model_encode(trained, takes):
                 expected = trained.model.encode(x)[0].numpy()
             np.testing.assert_array_equal(c, expected)
         assert codes[-1].shape == (0,) and codes[-1].dtype == np.int64
+
+
+def test_window_plan_by_hand():
+    # 560 frames: windows at 0 and 240, and the tail (80 frames) from the last 240 frames, 320 .. 559
+    starts, win, pos = window_plan(560, 240)
+    assert starts.tolist() == [0, 240, 320]
+    assert win.tolist() == [0] * 30 + [1] * 30 + [2] * 10
+    assert pos.tolist() == list(range(30)) * 2 + list(range(20, 30))
+    starts, win, pos = window_plan(480, 240)  # no tail
+    assert starts.tolist() == [0, 240] and win.tolist() == [0] * 30 + [1] * 30
+    with pytest.raises(ValueError):
+        window_plan(232, 240)
+
+
+def _encode_alone(trained, frames: np.ndarray) -> np.ndarray:
+    """Codes of one normalised stretch of frames, encoded on its own (as released, one window at a time)."""
+    with torch.no_grad():
+        return trained.model.encode(torch.from_numpy(trained.normalise(frames))[None])[0].numpy()
+
+
+def test_window_scope_encodes_each_window_on_its_own(trained):
+    assert FRAMES_PER_WINDOW == 240
+    take = smooth_rotations(1125, 9)  # 1120 frames in whole codes: 4 windows and a 160-frame tail
+    short, tiny = smooth_rotations(101, 11), smooth_rotations(5, 10)
+    # the tail's 20 codes are the last of the take's last 240 frames, 880 .. 1119, encoded alone
+    by_hand = np.concatenate([_encode_alone(trained, take[s : s + 240]) for s in range(0, 960, 240)]
+                             + [_encode_alone(trained, take[880:1120])[-20:]])
+    # several passes (batch_frames 500: two windows each) or one: the same codes
+    for codes in (encode_takes(trained, [take, short, tiny], batch_frames=500), encode_takes(trained, [take])):
+        assert len(codes[0]) == 140
+        np.testing.assert_array_equal(codes[0], by_hand)
+    codes = encode_takes(trained, [take, short, tiny])
+    np.testing.assert_array_equal(codes[1], _encode_alone(trained, short[:96]))  # shorter than a window: whole
+    assert codes[2].shape == (0,) and codes[2].dtype == np.int64
+    # the halo path sees across window edges, which the model never did in training: other codes
+    assert (encode_takes(trained, [take], scope="take")[0] != codes[0]).any()
+
+
+def test_window_codes_depend_on_their_own_window_only(trained):
+    take = smooth_rotations(720, 4)
+    changed = take.copy()
+    changed[240:480] = smooth_rotations(240, 5)  # another movement in the middle window
+    a, b = encode_takes(trained, [take, changed])
+    np.testing.assert_array_equal(a[:30], b[:30])
+    np.testing.assert_array_equal(a[60:], b[60:])
+    assert (a[30:60] != b[30:60]).any()
+    # the whole-take path lets the change leak into the neighbouring windows' codes
+    a, b = encode_takes(trained, [take, changed], scope="take")
+    assert (a[:30] != b[:30]).any() or (a[60:] != b[60:]).any()
 
 
 def test_receptive_field_fits_the_chunk_context():
@@ -245,11 +309,23 @@ def test_decode_codes_denormalises(trained):
         decode_codes(trained, np.array([TINY.n_codes]))
 
 
-def test_signatures_equal_per_code_loop(trained):
+def test_signatures_are_the_normalised_mean_of_decoded_constant_codes(trained):
     sig = code_signatures(trained)
+    assert SIGNATURE_REPEATS == 30
     assert sig.shape == (TINY.n_codes, POSE_DIM) and sig.dtype == np.float32
-    slow = np.stack([decode_codes(trained, np.full(SIGNATURE_REPEATS, k)).mean(0) for k in range(TINY.n_codes)])
-    np.testing.assert_allclose(sig, slow, rtol=1e-4, atol=1e-5)
+    # by hand: each code vector repeated 30 times through the decoder, averaged over time, never de-normalised
+    with torch.no_grad():
+        q = trained.model.codebook[:, :, None].expand(-1, -1, 30)  # (codes, code_dim, 30)
+        hand = trained.model.decoder(q).mean(-1).numpy()  # (codes, D), model units
+    np.testing.assert_allclose(sig, hand, rtol=1e-4, atol=1e-5)
+    # the de-normalised space is one option away, and converts back
+    slow = np.stack([decode_codes(trained, np.full(30, k)).mean(0) for k in range(TINY.n_codes)])
+    feats = code_signatures(trained, space="features")
+    np.testing.assert_allclose(feats, slow, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(signatures_as_features(trained, sig), feats, rtol=1e-5, atol=1e-6)
+    old = dataclasses.replace(trained, config=dataclasses.replace(trained.config, signature_space="features"))
+    np.testing.assert_array_equal(code_signatures(old), feats)
+    np.testing.assert_array_equal(signatures_as_features(old, feats), feats)
 
 
 def test_checkpoint_round_trip_weights_only(trained, takes, tmp_path):

@@ -1,4 +1,5 @@
-"""DeepPhase periodic autoencoder: FFT layer, shapes, training, batched vs naive encoding, checkpoints."""
+"""DeepPhase periodic autoencoder: FFT layer, released BatchNorm layers, training, batched vs naive encoding,
+checkpoints (including ones written before the BatchNorm layers existed)."""
 from __future__ import annotations
 
 import dataclasses
@@ -7,10 +8,12 @@ import math
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from pipeline.encoders.phase_pae import (
     PAEConfig,
     PeriodicAutoencoder,
+    TrainedPAE,
     encode_phase,
     encode_phase_naive,
     fft_parameters,
@@ -154,6 +157,99 @@ def test_forward_shapes():
         model(torch.randn(3, 135, 200))
 
 
+# --- the released layers: BatchNorm + tanh latent, BatchNorm before atan2 --------------------
+
+
+def _randomise_norms(model: PeriodicAutoencoder, seed: int) -> None:
+    """Running statistics and affine parameters far from their init, so eval mode visibly applies them."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for bn in (model.enc_norm, model.latent_norm, model.phase_norm):
+            n = bn.num_features
+            bn.running_mean.copy_(torch.randn(n, generator=g))
+            bn.running_var.copy_(torch.rand(n, generator=g) + 0.5)
+            bn.weight.copy_(torch.rand(n, generator=g) + 0.5)
+            bn.bias.copy_(torch.randn(n, generator=g))
+
+
+def _bn_eval(x: torch.Tensor, bn: torch.nn.BatchNorm1d) -> torch.Tensor:
+    """BatchNorm with running statistics on dim 1, written out."""
+    shape = (1, -1) + (1,) * (x.ndim - 2)
+    scale = (bn.weight / torch.sqrt(bn.running_var + bn.eps)).reshape(shape)
+    return (x - bn.running_mean.reshape(shape)) * scale + bn.bias.reshape(shape)
+
+
+def test_released_layers_in_eval_mode_match_hand_computation():
+    torch.manual_seed(0)
+    model = PeriodicAutoencoder(PAEConfig.small()).eval()
+    assert isinstance(model.latent_norm, torch.nn.BatchNorm1d) and model.latent_norm.num_features == 8
+    assert isinstance(model.phase_norm, torch.nn.BatchNorm1d) and model.phase_norm.num_features == 16
+    _randomise_norms(model, 1)
+    v = torch.randn(2, 135, 240) * 3.0
+    with torch.no_grad():
+        latent, params = model.encode(v, "direct")
+        # codebook/PAE.py order: conv1, BN, tanh, conv2, BN, tanh; per channel Linear(T -> 2), BN(2), atan2
+        y = torch.tanh(_bn_eval(F.conv1d(v, model.enc1.weight, model.enc1.bias, padding="same"), model.enc_norm))
+        z = torch.tanh(_bn_eval(F.conv1d(y, model.enc2.weight, model.enc2.bias, padding="same"), model.latent_norm))
+        phase = []
+        for c in range(8):
+            xy = z[:, c] @ model.phase_weight[c].T + model.phase_bias[c]  # (B, 2) = channel c's Linear
+            rm, rv = model.phase_norm.running_mean[2 * c : 2 * c + 2], model.phase_norm.running_var[2 * c : 2 * c + 2]
+            w, b = model.phase_norm.weight[2 * c : 2 * c + 2], model.phase_norm.bias[2 * c : 2 * c + 2]
+            xy = (xy - rm) / torch.sqrt(rv + model.phase_norm.eps) * w + b
+            phase.append(torch.atan2(xy[:, 1], xy[:, 0]) / (2 * math.pi))
+    torch.testing.assert_close(latent, z, atol=1e-5, rtol=1e-5)
+    assert latent.abs().max() < 1.0  # tanh bounds the latent
+    assert np.abs(wrapped((params["phase"] - torch.stack(phase, 1)).numpy())).max() < 1e-5
+    # the running statistics are what eval mode uses: other statistics, other phases
+    with torch.no_grad():
+        model.phase_norm.running_mean.add_(2.0)
+        assert not torch.allclose(model.encode(v, "direct")[1]["phase"], params["phase"], atol=1e-3)
+
+
+def test_training_mode_normalises_the_phase_inputs_with_batch_statistics():
+    torch.manual_seed(0)
+    model = PeriodicAutoencoder(PAEConfig.small()).train()
+    _randomise_norms(model, 2)
+    seen = []
+    model.phase_norm.register_forward_hook(lambda mod, args, out: seen.append(out.detach()))
+    model(torch.randn(16, 135, 240))
+    out = seen[0]  # (B, 16): the values atan2 sees
+    # with batch statistics each feature's batch mean is the BN bias and its (biased) std the |weight|
+    torch.testing.assert_close(out.mean(0), model.phase_norm.bias.detach(), atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(out.std(0, unbiased=False), model.phase_norm.weight.detach().abs(), atol=1e-3,
+                               rtol=1e-3)
+
+
+def test_earlier_variant_has_no_latent_norms_and_an_unbounded_latent():
+    torch.manual_seed(0)
+    model = PeriodicAutoencoder(dataclasses.replace(PAEConfig.small(), latent_batchnorm=False)).eval()
+    assert model.latent_norm is None and model.phase_norm is None
+    assert not any("latent_norm" in k or "phase_norm" in k for k in model.state_dict())
+    v = torch.randn(2, 135, 240)
+    with torch.no_grad():
+        model.enc2.weight.mul_(20.0)  # large weights: a tanh after conv2 would squash them below 1
+        latent, _ = model.encode(v, "direct")
+        y = torch.tanh(model.enc_norm(F.conv1d(v, model.enc1.weight, model.enc1.bias, padding="same")))
+        raw = F.conv1d(y, model.enc2.weight, model.enc2.bias, padding="same")
+    torch.testing.assert_close(latent, raw, atol=1e-5, rtol=1e-5)  # the second conv's output, as it was
+    assert latent.abs().max() > 1.0  # no tanh bounds it
+
+
+def test_checkpoint_without_the_field_loads_as_the_earlier_variant():
+    torch.manual_seed(0)
+    old_cfg = dataclasses.replace(PAEConfig.small(), latent_batchnorm=False)
+    mean, std = np.zeros(135, np.float32), np.ones(135, np.float32)
+    old = TrainedPAE(PeriodicAutoencoder(old_cfg).eval(), mean, std, old_cfg)
+    state = state_for_checkpoint(old)
+    del state["config"]["latent_batchnorm"]  # what checkpoints written before the field hold
+    back = trained_from_checkpoint(state)  # strict load_state_dict: the layers must match
+    assert back.config == old_cfg and back.model.latent_norm is None
+    take = make_take(60, 3)
+    np.testing.assert_array_equal(encode_phase(back, take).phase, encode_phase(old, take).phase)
+    assert PAEConfig.from_dict(PAEConfig.small().to_dict()).latent_batchnorm  # a new config keeps its layers
+
+
 # --- training --------------------------------------------------------------------------------
 
 
@@ -163,6 +259,9 @@ def test_loss_falls(trained):
     assert h[-10:].mean() < 0.8 * h[:5].mean()
     assert np.isfinite(trained.metrics["final_mse"])
     assert not trained.model.training
+    # the released BatchNorms trained along: their running statistics saw every step's batch
+    for bn in (trained.model.latent_norm, trained.model.phase_norm):
+        assert int(bn.num_batches_tracked) == FAST.steps and not torch.allclose(bn.running_var, torch.ones(1))
 
 
 def test_training_is_deterministic(takes):
@@ -249,7 +348,8 @@ def test_checkpoint_round_trip(trained, tmp_path):
 def test_profiles():
     paper, small = PAEConfig.paper(), PAEConfig.small()
     assert (paper.window, paper.n_channels, paper.hidden, paper.fps) == (240, 8, 15, 60)
-    assert (paper.lr, paper.weight_decay, paper.batch_size) == (1e-4, 1e-4, 32)
+    assert (paper.lr, paper.weight_decay, paper.batch_size) == (1e-4, 1e-4, 256)  # codebook.yml's batch
+    assert small.batch_size == 32 and paper.latent_batchnorm and small.latent_batchnorm
     # Same architecture; only the optimisation schedule differs.
     for name in ("window", "n_channels", "hidden", "fps", "feature_dim"):
         assert getattr(small, name) == getattr(paper, name)
@@ -260,5 +360,8 @@ def test_profiles():
         PAEConfig.from_dict({**small.to_dict(), "bogus": 1})
     with pytest.raises(ValueError):
         PAEConfig(window=2)
+    with pytest.raises(ValueError, match="batch_size >= 2"):  # BatchNorm before atan2 needs a batch
+        PAEConfig(batch_size=1)
+    assert PAEConfig(batch_size=1, latent_batchnorm=False).batch_size == 1
     with pytest.raises(dataclasses.FrozenInstanceError):
         small.lr = 1.0  # type: ignore[misc]

@@ -7,34 +7,53 @@ import numpy as np
 import pytest
 
 from pipeline.contract import AUDIO_HOP, STEPS_PER_WINDOW
-from pipeline.encoders.audio_windows import split_windows
 from pipeline.encoders import registry
+from pipeline.encoders.audio_windows import split_windows
 from pipeline.encoders.config import ModelConfig
-from pipeline.encoders.registry import (EncoderKind, Fitted, TrainRequest, check_kind_names,
-                                        kind_for_training, pack_checkpoint, unpack_checkpoint)
+from pipeline.encoders.registry import (
+    EncoderKind,
+    Fitted,
+    TrainRequest,
+    check_kind_names,
+    kind_for_training,
+    pack_checkpoint,
+    unpack_checkpoint,
+)
 
 
 def test_every_group_has_its_kinds():
     kinds = {k.name: k for k in registry.encoder_kinds()}
-    assert registry.groups() == ("gesture", "phase", "audio", "text")
+    assert registry.groups() == ("gesture", "phase", "audio", "text", "fgd")
     assert {n: k.group for n, k in kinds.items()} == {
         "gesture_vqvae": "gesture", "phase_pae": "phase", "audio_units_mfcc": "audio",
-        "audio_units_vqwav2vec": "audio", "text_minilm": "text"}
-    assert {k.id_prefix for k in kinds.values()} == {"vq", "pae", "mfcc", "w2v", "txt"}
+        "audio_units_vqwav2vec": "audio", "text_minilm": "text", "fgd_autoencoder": "fgd"}
+    assert {k.id_prefix for k in kinds.values()} == {"vq", "pae", "mfcc", "w2v", "txt", "fgd"}
+    assert [k.name for k in kinds.values() if k.default] == ["audio_units_vqwav2vec"]
+    assert [k.name for k in kinds.values() if k.takes_checkpoint] == ["audio_units_vqwav2vec"]
     assert kinds["gesture_vqvae"].tables == ("gesture_codes",)
     assert kinds["gesture_vqvae"].train_tables == ("code_signatures",)
     assert kinds["text_minilm"].reads == "words" and kinds["text_minilm"].trains_on is None
 
 
-def test_training_picks_the_checkpoint_kind_only_when_a_file_is_named():
-    assert kind_for_training("audio", TrainRequest()).name == "audio_units_mfcc"
-    assert kind_for_training("audio", TrainRequest(checkpoint="x.pt")).name == "audio_units_vqwav2vec"
+def test_audio_trains_vqwav2vec_by_default_and_mfcc_units_by_name():
+    vq = kind_for_training("audio", TrainRequest())
+    assert vq.name == "audio_units_vqwav2vec" and vq.trains_on == "audio"
+    assert vq.needs_training_data(TrainRequest())
+    mfcc = kind_for_training("audio_units_mfcc", TrainRequest())
+    assert mfcc.name == "audio_units_mfcc" and mfcc.needs_training_data(TrainRequest())
+    # a checkpoint file is registered by the same kind, which then reads no training audio
+    named = TrainRequest(checkpoint="x.pt")
+    assert kind_for_training("audio", named).name == "audio_units_vqwav2vec"
+    assert kind_for_training("audio_units_vqwav2vec", named).name == "audio_units_vqwav2vec"
+    assert not vq.needs_training_data(named)
     assert kind_for_training("phase_pae", TrainRequest()).name == "phase_pae"
     with pytest.raises(ValueError, match="--kind gesture takes no checkpoint"):
         kind_for_training("gesture", TrainRequest(checkpoint="x.pt"))
+    with pytest.raises(ValueError, match="--kind audio_units_mfcc takes no checkpoint"):
+        kind_for_training("audio_units_mfcc", named)
     with pytest.raises(ValueError, match="unknown encoder kind.*bogus.*gesture, phase, audio, text"):
         check_kind_names(["gesture", "bogus"])
-    assert check_kind_names(None) == ["gesture", "phase", "audio", "text"]
+    assert check_kind_names(None) == ["gesture", "phase", "audio", "text", "fgd"]
 
 
 def test_checkpoint_envelope_names_its_kind():
@@ -98,6 +117,8 @@ def test_a_new_kind_trains_and_encodes_through_the_unchanged_flows(tmp_path, pre
     from warehouse.store import Warehouse
 
     monkeypatch.setitem(registry._KINDS, ENERGY.name, ENERGY)
+    # a kind added to a group without the default flag leaves the group's default alone
+    assert kind_for_training("audio", TrainRequest()).name == "audio_units_vqwav2vec"
     takes = (DemoTake("2_scott_0_9_9", 2, 6.0, 1), DemoTake("2_scott_0_1_1", 2, 5.0, 2))
     write_demo_corpus(tmp_path / "src", takes)
     assert run_ingest(tmp_path / "src", tmp_path / "wh", workers=1, quiet=True).count("ok") == 2

@@ -7,12 +7,16 @@ import os
 import numpy as np
 import pytest
 
-from pipeline.contract import TEXT_DIM
+from pipeline.contract import CODES_PER_WINDOW, TEXT_DIM
+from pipeline.encoders.registry import EncoderInput
 from pipeline.encoders.text_minilm import (
+    TEXT_MINILM,
     SentenceEncoder,
     context_texts,
+    context_window,
     embed_contexts,
     load_sentence_encoder,
+    text_config,
     word_codes,
 )
 
@@ -25,10 +29,14 @@ def _word_at_code(code: float, half: float = 0.01) -> tuple[float, float]:
     return mid - half, mid + half
 
 
-def _contexts(spec: list[tuple[str, float]], n_codes: int, half: float = 0.01) -> list[str]:
+def _words(spec: list[tuple[str, float]], half: float = 0.01) -> tuple[np.ndarray, np.ndarray, list[str]]:
     starts = np.array([_word_at_code(c, half)[0] for _, c in spec], dtype=np.float64)
     ends = np.array([_word_at_code(c, half)[1] for _, c in spec], dtype=np.float64)
-    return context_texts(starts, ends, [w for w, _ in spec], n_codes)
+    return starts, ends, [w for w, _ in spec]
+
+
+def _contexts(spec: list[tuple[str, float]], n_codes: int, half: float = 0.01, **kwargs) -> list[str]:
+    return context_texts(*_words(spec, half), n_codes, **kwargs)
 
 
 # ---------------------------------------------------------------- context windows
@@ -61,6 +69,38 @@ def test_take_boundaries_cut_the_window():
     assert ctx[n - 1] == "last"              # codes n-4..n-1 only
     assert ctx[n - 2] == "sixth last"        # codes n-5..n-1
     assert len(ctx) == n
+
+
+# Words in codes 27 .. 33, around the edge between the first two 4 s windows (codes 0-29 | 30-59).
+EDGE = [("a", 27.5), ("b", 28.5), ("c", 29.5), ("d", 30.5), ("e", 31.5), ("f", 33.5)]
+
+
+def test_contexts_are_cut_at_window_edges():
+    assert CODES_PER_WINDOW == 30
+    ctx = _contexts(EDGE, n_codes=40)
+    assert ctx[26] == "a b c"    # codes 23..29
+    assert ctx[29] == "a b c"    # codes 26..29: nothing of the next window
+    assert ctx[30] == "d e f"    # codes 30..33: nothing of the previous window
+    assert ctx[27] == "a b c" and ctx[32] == "d e f"
+    assert ctx[36] == "f"        # codes 33..39
+    assert ctx[24] == "a" and ctx[23] == ""
+
+
+def test_crossing_window_edges_is_one_option_away():
+    ctx = _contexts(EDGE, n_codes=40, window_codes=None)
+    assert ctx[29] == "a b c d e"      # codes 26..32
+    assert ctx[30] == "a b c d e f"    # codes 27..33
+    assert ctx[27] == "a b c d" and ctx[32] == "c d e f"   # codes 24..30 and 29..35
+    with pytest.raises(ValueError, match="window_codes"):
+        _contexts(EDGE, n_codes=40, window_codes=0)
+
+
+def test_stored_config_picks_the_rule():
+    assert context_window(text_config(384)) == CODES_PER_WINDOW  # new encoders: cut, as released
+    assert context_window(text_config(384, "take")) is None
+    assert context_window({"radius_codes": 3, "dim": 384}) is None  # registered before the field: crossing
+    with pytest.raises(ValueError, match="context_scope"):
+        text_config(384, "sentence")
 
 
 def test_words_outside_take_span_are_excluded():
@@ -102,13 +142,17 @@ def test_matches_brute_force_on_random_words():
     starts = np.sort(rng.uniform(-1.0, n_codes * UNIT + 1.0, n_words))
     ends = starts + rng.uniform(0.02, 0.6, n_words)
     words = [f"w{i}" for i in range(n_words)]
-    got = context_texts(starts, ends, words, n_codes)
+    cut = context_texts(starts, ends, words, n_codes)
+    crossing = context_texts(starts, ends, words, n_codes, window_codes=None)
     mid = (starts + ends) / 2
     order = np.argsort(mid, kind="stable")
     code = np.floor(mid * 7.5 + 1e-9).astype(int)
     for j in range(n_codes):
-        want = [words[i] for i in order if 0 <= code[i] < n_codes and j - 3 <= code[i] <= j + 3]
-        assert got[j] == " ".join(want)
+        near = [i for i in order if 0 <= code[i] < n_codes and j - 3 <= code[i] <= j + 3]
+        assert crossing[j] == " ".join(words[i] for i in near)
+        # released: only the words of j's own 30-code window
+        assert cut[j] == " ".join(words[i] for i in near if code[i] // 30 == j // 30)
+    assert cut != crossing
 
 
 def test_rejects_mismatched_arrays():
@@ -250,6 +294,17 @@ def test_contexts_feed_the_encoder(encoder):
     expected = alone[[0] * 5 + [1] + [2] * 6]
     np.testing.assert_allclose(emb, expected, atol=1e-5)
     assert max(float(alone[i] @ alone[j]) for i, j in ((0, 1), (0, 2), (1, 2))) < 0.99  # three different rows
+
+
+def test_encode_applies_the_stored_rule(encoder):
+    # What flows/encode.py and flows/generate.py (queries, on their own windows from 0) call.
+    item = EncoderInput(words=_words(EDGE), n_codes=34)
+    texts, emb = TEXT_MINILM.encode(encoder, item, text_config(encoder.dim))["text_context"]
+    assert texts == _contexts(EDGE, n_codes=34) and texts[29] == "a b c" and texts[30] == "d e f"
+    assert emb.shape == (34, 384)
+    np.testing.assert_allclose(emb[29], encoder.encode(["a b c"])[0], atol=1e-5)
+    legacy, _ = TEXT_MINILM.encode(encoder, item, {"radius_codes": 3, "dim": encoder.dim})["text_context"]
+    assert legacy == _contexts(EDGE, n_codes=34, window_codes=None) and legacy[29] == "a b c d e"
 
 
 def test_unknown_model_name_is_refused():

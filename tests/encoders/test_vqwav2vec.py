@@ -255,3 +255,27 @@ def test_absent_options_take_fairseq_argparse_defaults(tmp_path: Path) -> None:
     torch.save(raw, tmp_path / "sparse_args.pt")
     config = load_vqwav2vec(tmp_path / "sparse_args.pt", trust_checkpoint=True).config
     assert (config.activation, config.log_compression, config.residual_scale) == ("relu", False, 0.5)
+
+
+def test_registering_a_checkpoint_keeps_its_weights_in_the_warehouse_state(tmp_path: Path) -> None:
+    from pipeline.encoders.registry import StoredEncoder, TrainRequest, encoder_kind, pack_checkpoint
+
+    path = make_random_checkpoint(tmp_path / "vq-wav2vec.pt", channels=SMALL, seed=5)
+    kind = encoder_kind("audio_units_vqwav2vec")
+    with pytest.raises(CheckpointError, match="--trust-checkpoint"):
+        kind.fit(None, TrainRequest(checkpoint=str(path)))
+    fitted = kind.fit(None, TrainRequest(checkpoint=str(path), trust_checkpoint=True))
+    assert fitted.profile == "loaded" and fitted.config["source"] == str(path) and len(fitted.weights_sha256) == 64
+    # the stored state needs no trust and no user file: delete the file, load from the state alone
+    torch.save(pack_checkpoint("audio_units_vqwav2vec", fitted.state), tmp_path / "w2v-stored.pt")
+    audio = speechy(5.0, 2)
+    expected = encode_units_vqwav2vec(load_vqwav2vec(path, trust_checkpoint=True), audio)
+    path.unlink()
+    state = torch.load(tmp_path / "w2v-stored.pt", weights_only=True)["state"]
+    loaded = kind.load(StoredEncoder("w2v-x", fitted.config, state, None, fitted.weights_sha256))
+    np.testing.assert_array_equal(encode_units_vqwav2vec(loaded, audio), expected)
+    # the warehouse file itself drops into --vqwav2vec; another kind's file is refused by name
+    np.testing.assert_array_equal(encode_units_vqwav2vec(load_vqwav2vec(tmp_path / "w2v-stored.pt"), audio), expected)
+    torch.save(pack_checkpoint("phase_pae", {"w": torch.zeros(1)}), tmp_path / "pae.pt")
+    with pytest.raises(CheckpointError, match="a gesturedb phase_pae checkpoint, not a vq-wav2vec one"):
+        load_vqwav2vec(tmp_path / "pae.pt")

@@ -1,6 +1,8 @@
 """Generation from the warehouse: search layer, query features, BVH output, generations and evaluations."""
 from __future__ import annotations
 
+from datetime import datetime, timezone
+
 import bvh as peer
 import numpy as np
 import pytest
@@ -109,28 +111,109 @@ def test_a_database_without_the_encoders_output_is_refused(held_out, tmp_path):
         load_matching_database(other, [2], "train", choose_encoders(other, {"gesture": new_id}))
 
 
-def test_evaluate_writes_table3_rows(held_out, capsys):
+def test_one_seed_gave_equal_length_queries_the_same_random_windows(held_out):
+    # The cause of `random`'s "± 0.00": the random baseline draws from the seed alone, so two different queries
+    # of the same length got the same windows, hence identical motion. Per-query seeds draw different windows.
+    from flows.generate import QueryEncoders, query_from_speech
+    from pipeline.evaluation.naming import query_seed
+    from pipeline.formats.audio import load_audio
+    from pipeline.search.qpgesture import SearchOptions, search
+
+    wh, _, take = held_out
+    loaded = load_matching_database(wh, [2], "train", choose_encoders(wh))
+    models = QueryEncoders.for_database(wh, loaded.encoders)
+    audio = load_audio(take.with_suffix(".wav")).samples
+    half = len(audio) // 2
+    queries = [query_from_speech(models, part, None) for part in (audio[:half], audio[half: 2 * half])]
+    same = [search(loaded.db, q, SearchOptions(mode="random", seed=0)) for q in queries]
+    assert same[0].codes.tolist() == same[1].codes.tolist()
+    own = [search(loaded.db, q, SearchOptions(mode="random", seed=query_seed(0, take.stem, a, a + half, "random")))
+           for q, a in zip(queries, (0, half))]
+    assert own[0].codes.tolist() != own[1].codes.tolist()
+
+
+def _latest_evaluation(wh) -> list[dict]:
+    return _q(wh, "SELECT * FROM evaluations WHERE evaluation_id = (SELECT evaluation_id FROM evaluations "
+                  "ORDER BY created_at DESC LIMIT 1) ORDER BY protocol, method")
+
+
+def test_evaluate_scores_every_protocol_and_stores_its_parameters(held_out, capsys):
+    import json
+
     from flows.evaluate import METHODS, run_evaluate
+    from pipeline.evaluation.naming import method_label
 
     wh, ids, _ = held_out
-    rows = run_evaluate(wh.root, split="test", speakers=[2], max_seconds=8.0)
-    assert [r.name for r in rows] == ["Ground Truth", *METHODS]
-    stored = {r["method"]: r for r in _q(wh, "SELECT * FROM evaluations")}
-    assert sorted(stored) == sorted(["ground_truth", *METHODS])
-    assert {r["speaker_id"] for r in stored.values()} == {2} and {r["n_sequences"] for r in stored.values()} == {1}
-    # Each printed row is the one written to the table, column for column.
-    for row in rows:
-        s = stored["ground_truth" if row.name == "Ground Truth" else row.name]
-        written = (s["jerk_mean"], s["jerk_std"], s["acceleration_mean"], s["global_cca"], s["cca_mean"],
-                   s["diversity"], s["beat_align"], s["hellinger"])
-        returned = (row.jerk.mean, row.jerk.std, row.acceleration.mean, row.global_cca, row.per_sequence_cca.mean,
-                    row.diversity, row.beat_align, row.hellinger)
-        assert written == pytest.approx(returned, nan_ok=True), row.name
-    # Generated motion is not the held-out motion: every method's speeds differ from the truth's, and
-    # the random baseline does not track it.
-    assert all(row.hellinger > 0.0 for row in rows[1:])
-    assert rows[1 + METHODS.index("random")].global_cca < 0.99
-    assert "Global CCA" in capsys.readouterr().out
+    audio_kind = choose_encoders(wh).audio.kind
+    names = ["ground_truth", *(method_label(m, audio_kind) for m in METHODS)]
+    # the 9 s held-out take as two 4.5 s queries: equal lengths, the case that gave `random` a std of 0.00
+    rows = run_evaluate(wh.root, split="test", speakers=[2], max_seconds=9.0, segment_seconds=4.5)
+    assert [(r.protocol.name, r.method) for r in rows] == [(p, n) for p in ("genea", "repr", "beat") for n in names]
+    stored = {(r["protocol"], r["method"]): r for r in _latest_evaluation(wh)}
+    assert set(stored) == {(r.protocol.name, r.method) for r in rows}
+    for row in rows:  # each returned row is the one written, metric for metric
+        s = stored[(row.protocol.name, row.method)]
+        assert s["speaker_id"] == 2 and s["n_sequences"] == 2 and s["n_frames"] == 540
+        assert (s["jerk_mean"], s["cca_mean"], s["hellinger"], s["fgd"], s["beat_align"], s["srgr"]) == pytest.approx(
+            tuple(row.value(k) if k in row.values else None
+                  for k in ("jerk", "cca", "hellinger", "fgd", "beat_align", "srgr")), nan_ok=True)
+        assert (s["gesture_encoder_id"], s["phase_encoder_id"], s["audio_encoder_id"], s["text_encoder_id"],
+                s["fgd_encoder_id"]) == (ids["gesture"], ids["phase"], ids["audio"], ids["text"], ids["fgd"])
+        assert s["audio_encoder_kind"] == audio_kind
+        assert json.loads(s["run_json"])["segment_seconds"] == 4.5
+        assert s["search_mode"] == (None if row.method == "ground_truth" else
+                                    {"qpgesture": "full"}.get(row.method.split("[")[0], row.method))
+    genea = json.loads(stored[("genea", "random")]["protocol_json"])
+    assert (genea["protocol"], genea["fps"], genea["hist_joints"], genea["hist_bin_width"]) == (
+        "genea", 60, ["RightHand", "LeftHand"], 1.0)
+    assert (genea["fgd_window"], genea["fgd_stride"]) == (60, 30)  # the small FGD autoencoder's 1 s windows
+    beat = json.loads(stored[("beat", "random")]["protocol_json"])
+    assert (beat["sigma_s"], beat["order"], beat["trim_s"]) == (0.3, 7, 2.0) and "fgd_window" not in beat
+    assert json.loads(stored[("repr", "random")]["protocol_json"])["derivative_fps"] == 20.0
+    # a protocol leaves the others' metrics empty
+    assert stored[("genea", "random")]["l1div"] is None and stored[("beat", "random")]["jerk_mean"] is None
+    # every query has its own seed: the random baseline's two equal-length queries differ
+    random_jerk = next(r for r in rows if r.protocol.name == "genea" and r.method == "random").values["jerk"]
+    assert random_jerk.std > 0.0
+    truth = {r.protocol.name: r for r in rows if r.method == "ground_truth"}
+    assert truth["genea"].value("fgd") == 0.0 and truth["genea"].value("hellinger") == 0.0
+    generated = [r for r in rows if r.method != "ground_truth"]
+    assert all(r.value("hellinger") > 0.0 for r in generated if r.protocol.name != "beat")
+    assert all(0.0 < r.value("fgd") < float("inf") for r in generated if r.protocol.name == "genea")
+    assert 0.0 <= truth["beat"].value("srgr") and truth["beat"].value("l1div") > 0.0
+    out = capsys.readouterr().out
+    assert f"encoders: gesture {ids['gesture']} (gesture_vqvae)" in out and f"fgd {ids['fgd']} (fgd_autoencoder)" in out
+    assert "protocol genea (genea-workshop/genea_numerical_evaluations): fps 60" in out and "protocol beat (" in out
+
+
+def test_an_older_evaluations_table_gets_the_new_columns(held_out, tmp_path):
+    import shutil
+
+    from flows.evaluate import write_evaluations
+    from schemas.tables import EVALUATIONS
+    from warehouse.store import Warehouse
+
+    shutil.copytree(held_out[0].root, tmp_path / "wh")
+    old = Warehouse(tmp_path / "wh")
+    con = old.connection()
+    v1 = [n for n, _, _ in EVALUATIONS.columns[:17]]  # the v1 table ended at hellinger
+    con.execute("BEGIN")
+    for name, _, _ in EVALUATIONS.columns[17:]:
+        con.execute(f'ALTER TABLE evaluations DROP COLUMN "{name}"')
+    con.execute("DELETE FROM evaluations")
+    con.execute(f"INSERT INTO evaluations ({', '.join(v1)}) VALUES ('v1run', now(), 'test', 2, 'qpgesture', 1, "
+                "'vq-x', 1.0, 0.0, 2.0, 0.0, 0.9, 0.9, 0.0, 3.0, 0.5, 0.1)")
+    con.execute("UPDATE catalog_digest SET digest = 'before-v2'")
+    con.execute("COMMIT")
+    record = {n: None for n in (c for c, _, _ in EVALUATIONS.columns)}
+    record.update(evaluation_id="v2run", created_at=datetime.now(timezone.utc), split="test", speaker_id=2,
+                  method="random", n_sequences=1, protocol="beat", protocol_json="{}", l1div=12.5)
+    write_evaluations(old, "v2run", [record])
+    got = {r["evaluation_id"]: r for r in _q(old, "SELECT * FROM evaluations")}
+    assert got["v1run"]["protocol"] is None and got["v1run"]["jerk_mean"] == 1.0
+    assert got["v2run"]["protocol"] == "beat" and got["v2run"]["l1div"] == 12.5
+    versions = {r["table_name"]: r["version"] for r in _q(old, "SELECT table_name, version FROM schema_versions")}
+    assert versions["evaluations"] == 2
 
 
 def test_fast_search_equals_the_reference_on_the_demo_database(held_out):

@@ -31,10 +31,11 @@ def encoded(encoded_warehouse):
 
 def test_every_encoder_is_registered_with_its_data(encoded):
     _, wh, ids, summary = encoded
-    assert set(ids) == {"gesture", "phase", "audio", "text"}
+    assert set(ids) == {"gesture", "phase", "audio", "text", "fgd"}
+    # four kinds write per-take tables; the FGD autoencoder writes none, so encode has nothing to do for it
     assert summary.count("failed") == 0 and summary.count("ok") == 4 * len(TAKES)
     rows = {r["kind"]: r for r in _q(wh, "SELECT * FROM encoders")}
-    assert set(rows) == {"gesture_vqvae", "phase_pae", "audio_units_mfcc", "text_minilm"}
+    assert set(rows) == {"gesture_vqvae", "phase_pae", "audio_units_vqwav2vec", "text_minilm", "fgd_autoencoder"}
     vq = rows["gesture_vqvae"]
     assert vq["encoder_id"] == ids["gesture"] and vq["encoder_id"].startswith("vq-")
     assert vq["train_split"] == "train" and vq["train_takes"] == 3  # 2_scott_0_1_1 is a test take

@@ -1,10 +1,12 @@
 """Slow, obviously correct reference of pipeline.search.qpgesture: plain Python loops, its own DP and ranks.
 
-It shares only the dataclasses with pipeline/search/qpgesture.py. Every step scans every database
-position; nothing is precomputed across steps. Use it on small databases (or a few steps).
+It shares only the dataclasses with pipeline/search/. Every step scans every database position;
+nothing is precomputed across steps. Use it on small databases (or a few steps). It implements our
+definition with every SearchOptions switch; tests/search/released_gestureknn.py is the released code.
 """
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -18,6 +20,7 @@ from pipeline.search.qpgesture import (
 
 WINDOW_CODES = 30
 WINDOW_UNITS = 398
+WINDOW_FRAMES = 240
 FRAMES_PER_CODE = 8
 GRID = 2 ** 30  # the search compares float distances rounded to multiples of 2**-30
 
@@ -57,6 +60,28 @@ def ranks(values: list[float]) -> list[int]:
     return out
 
 
+def rank_span(values: list[float]) -> tuple[list[int], list[int]]:
+    """(number of values strictly smaller, number of values smaller or equal minus 1) for each value."""
+    ordered = sorted(values)
+    return ([bisect.bisect_left(ordered, v) for v in values],
+            [bisect.bisect_right(ordered, v) - 1 for v in values])
+
+
+def ranks_by_rule(values: list[float], rule: str) -> tuple[list[float], list[float], list[float]]:
+    """(rank, smallest possible, largest possible rank) of each value under a tie rule."""
+    low, high = rank_span(values)
+    if rule == "min":
+        return low, low, low
+    if rule == "average":
+        mid = [(a + b) / 2 for a, b in zip(low, high)]
+        return mid, mid, mid
+    if rule == "stable":
+        return ranks(values), low, high
+    if rule == "argsort":  # the released definition is this numpy expression
+        return np.asarray(values, dtype=np.float64).argsort().argsort().tolist(), low, high
+    raise ValueError(rule)
+
+
 def taps(window_units: list[list[int]], code_position: int) -> list[int]:
     """11 tap symbols g0 * 320 + g1 around the code's unit index, 0 outside the window."""
     centre = int(code_position * WINDOW_UNITS / WINDOW_CODES)
@@ -85,6 +110,15 @@ def l2(a: list[float], b: list[float]) -> float:
     return math.sqrt(sum((x - y) ** 2 for x, y in zip(a, b)))
 
 
+def phase_frame(position: int, modality: str, rule: str) -> int:
+    """First phase frame read for a candidate at code `position`: 8p, or the released lookups."""
+    if rule == "true_frame":
+        return FRAMES_PER_CODE * position
+    if modality == "audio":  # the unit index of the code, read as a fraction of 398 frames
+        return int(int(position * WINDOW_UNITS / WINDOW_CODES) / WINDOW_UNITS * WINDOW_FRAMES)
+    return int(FRAMES_PER_CODE * position / WINDOW_UNITS * WINDOW_FRAMES)
+
+
 def _best_per_code(db, usable, n_pos, distance_of):
     """code -> (distance, window, position) of its first minimum-distance position."""
     best = {}
@@ -99,28 +133,59 @@ def _best_per_code(db, usable, n_pos, distance_of):
     return best
 
 
-def _pick(best, pose_score, term_ranks, prev_code):
-    """(window, position, score) of the lowest pose + term score among allowed codes."""
-    allowed = [c for c in sorted(best) if c != prev_code]
-    if not allowed:
-        allowed = [prev_code]
-    top = None
-    for c in allowed:
-        score = pose_score[c] + term_ranks[c]
-        if top is None or score < top[0]:
-            top = (score, c)
-    _, w, p = best[top[1]]
-    return w, p, top[0]
+def _order(allowed, score, pose, rule):
+    """Allowed codes best first: by score, then (min/average) pose score, then code id; argsort: numpy's order."""
+    if rule == "argsort":
+        return [c for c in np.argsort(np.asarray(score, dtype=np.float64)).tolist() if c in allowed]
+    if rule == "stable":
+        return sorted(allowed, key=lambda c: (score[c], c))
+    return sorted(allowed, key=lambda c: (score[c], pose[c], c))
 
 
-def _junction(db, prev_w, prev_p, step, w, p):
-    end = FRAMES_PER_CODE * (prev_p + step)
-    start = FRAMES_PER_CODE * p
-    before = [db.phase[prev_w, f].tolist() for f in range(end - 5, end)]
+def _tied(allowed, low, high, chosen):
+    """A code outside `chosen` could have scored at most what a chosen one could."""
+    worst = max(high[c] for c in chosen)
+    return any(low[c] <= worst for c in allowed if c not in chosen)
+
+
+def _junction(db, tail, w, start):
+    before = [row.tolist() for row in tail]
     after = [db.phase[w, f].tolist() for f in range(start, start + 5)]
-    a = sum(before + after[:3], [])
-    b = sum(before[2:] + after, [])
+    a = [x for frame in before + after[:3] for x in frame]
+    b = [x for frame in before[2:] + after for x in frame]
     return snap(cosine_distance(a, b))
+
+
+def _tail(db, w, start, step):
+    end = start + FRAMES_PER_CODE * step
+    return [db.phase[w, f] for f in range(end - 5, end)]
+
+
+def _steps(n_codes, step, options):
+    """(q, k) of every step, and the number of output codes."""
+    n_out = n_codes
+    if options.tail == "drop":
+        n_out = WINDOW_CODES * (n_codes // WINDOW_CODES)
+        if n_out == 0:
+            raise ValueError("tail='drop' searches whole 4 s windows only")
+    out = []
+    if options.step_grid == "global":
+        for q in range(0, n_out, step):
+            out.append((q, min(step, n_out - q)))
+    else:
+        for window_start in range(0, n_out, WINDOW_CODES):
+            for q in range(window_start, min(window_start + WINDOW_CODES, n_out), step):
+                out.append((q, min(step, window_start + WINDOW_CODES - q, n_out - q)))
+    return out, n_out
+
+
+def _ran_as(options, use_text):
+    phase = options.use_phase and options.mode != "no_phase"
+    if options.mode == "text_only":
+        return "text_only" if phase else "text_only_no_phase"
+    if not use_text:
+        return "audio_only" if phase else "audio_only_no_phase"
+    return "full" if phase else "no_phase"
 
 
 def reference_search(
@@ -129,33 +194,23 @@ def reference_search(
     """The same search as pipeline.search.qpgesture.search, computed the slow and plain way."""
     options = options or SearchOptions()
     step = options.step_codes
+    rule = options.tie_rank
     n_pos = WINDOW_CODES - step
     usable = [True] * db.n_windows if options.window_mask is None else [bool(x) for x in options.window_mask]
     if not any(usable):
         raise ValueError("window_mask leaves no usable database window")
-    starts = list(range(0, query.n_codes, step))
-    out_codes, out_window, out_position = [], [], []
-    choices, audio_cands, text_cands = [], [], []
-
-    def emit(q, w, p):
-        k = min(step, query.n_codes - q)
-        for j in range(k):
-            out_codes.append(int(db.codes[w, p + j]))
-            out_window.append(w)
-            out_position.append(p + j)
-        return int(db.codes[w, p + k - 1])
+    plan, n_out = _steps(query.n_codes, step, options)
+    rec = _Record(n_out)
 
     if options.mode == "random":
         rng = np.random.default_rng(options.seed)
         windows = [w for w in range(db.n_windows) if usable[w]]
-        wi = rng.integers(0, len(windows), size=len(starts))
-        pi = rng.integers(0, n_pos, size=len(starts))
-        for s, q in enumerate(starts):
-            emit(q, windows[int(wi[s])], int(pi[s]))
-            choices.append("random")
-            audio_cands.append((-1, -1))
-            text_cands.append((-1, -1))
-        return _result(out_codes, out_window, out_position, choices, audio_cands, text_cands, starts, options)
+        wi = rng.integers(0, len(windows), size=len(plan))
+        pi = rng.integers(0, n_pos, size=len(plan))
+        for s, (q, k) in enumerate(plan):
+            rec.emit(db, q, k, windows[int(wi[s])], int(pi[s]))
+            rec.step("random", None, None)
+        return rec.result(options, plan, "random", None)
 
     if options.mode == "text_only" and query.text is None:
         raise ValueError("mode='text_only' needs query text contexts")
@@ -163,72 +218,180 @@ def reference_search(
         options.mode in ("full", "no_phase") and options.use_text and query.text is not None
     )
     use_audio = options.mode != "text_only"
+    ran_as = _ran_as(options, use_text)
+    use_phase = ran_as in ("full", "audio_only", "text_only")
     signatures = db.signatures.tolist()
-    rarity_rank = ranks([1.0 - float(f) for f in db.code_frequency])
+    w_rar = options.rarity_weight
+    rar = ranks_by_rule([1.0 - float(f) for f in db.code_frequency], rule)
     n_codes = db.n_codes
-    prev = None  # (code, window, position) of the last emitted continuation
-    for q in starts:
-        if prev is None:
-            l2_rank = [0] * n_codes
+    rs = None
+    if options.first_step == "random_seed" or (ran_as == "no_phase" and options.no_phase_rule == "coin"):
+        rs = np.random.RandomState(options.seed)
+    prev_code, tail, seed = None, None, None
+    if options.first_step == "random_seed":
+        windows = [w for w in range(db.n_windows) if usable[w]]
+        while True:
+            w = windows[rs.randint(0, len(windows))]
+            j = rs.randint(0, WINDOW_UNITS - 8)
+            frames = [db.phase[w, f] for f in range(j, min(j + 8, WINDOW_FRAMES))]
+            if not use_phase or len(frames) >= 5:
+                break
+        seed = (int(w), int(j))
+        prev_code = int(db.codes[w, j // WINDOW_CODES])
+        tail = frames[-5:] if use_phase else None
+
+    for q, k in plan:
+        if prev_code is None:
+            l2_rank = ([0] * n_codes,) * 3
         else:
-            dist = [snap(l2(signatures[prev[0]], signatures[c])) for c in range(n_codes)]
-            dist[prev[0]] = math.inf
-            l2_rank = ranks(dist)
-        pose_score = [l2_rank[c] + options.rarity_weight * rarity_rank[c] for c in range(n_codes)]
-        prev_code = None if prev is None else prev[0]
-        cand_a = cand_t = None
-        if use_audio:
-            units = query.audio_units[q // WINDOW_CODES].tolist()
-            q_taps = taps(units, q % WINDOW_CODES)
-            db_units = {}
-
-            def audio_distance(w, p):
-                if w not in db_units:
-                    db_units[w] = db.audio_units[w].tolist()
-                return levenshtein(q_taps, taps(db_units[w], p))
-
-            best = _best_per_code(db, usable, n_pos, audio_distance)
-            term = ranks([best[c][0] if c in best else math.inf for c in range(n_codes)])
-            cand_a = _pick(best, pose_score, term, prev_code)
-        if use_text:
-            q_text = query.text[q].tolist()
-            best_t = _best_per_code(
-                db, usable, n_pos, lambda w, p: snap(cosine_distance(q_text, db.text[w, p].tolist()))
-            )
-            term = ranks([best_t[c][0] if c in best_t else math.inf for c in range(n_codes)])
-            cand_t = _pick(best_t, pose_score, term, prev_code)
-        if cand_t is None:
-            label = pick = "audio"
-        elif cand_a is None:
-            label = pick = "text"
+            dist = [snap(l2(signatures[prev_code], signatures[c])) for c in range(n_codes)]
+            dist[prev_code] = math.inf
+            l2_rank = ranks_by_rule(dist, rule)
+        pose = [[l2_rank[i][c] + w_rar * rar[i][c] for c in range(n_codes)] for i in range(3)]  # value, low, high
+        tables = _tables(db, query, q, usable, n_pos, use_audio, use_text)
+        allowed = sorted(set().union(*[set(t) for t in tables.values()]))
+        if prev_code is not None and options.previous_code == "excluded":
+            allowed = [c for c in allowed if c != prev_code] or [prev_code]
+        term = {m: ranks_by_rule([t[c][0] if c in t else math.inf for c in range(n_codes)], rule)
+                for m, t in tables.items()}
+        step = _Step(db, options, tables, term, pose, allowed, tail)
+        if ran_as == "no_phase" and options.no_phase_rule == "coin":
+            step.coin(rec, rs)
+        elif ran_as in ("audio_only", "text_only"):
+            step.top_two(rec, ran_as.split("_")[0])
         else:
-            pick = "text" if cand_t[2] < cand_a[2] else "audio"
-            label = pick
-            if options.mode == "full" and options.use_phase:
-                if prev is None:
-                    label = "first"
-                else:
-                    d_a = _junction(db, prev[1], prev[2], step, cand_a[0], cand_a[1])
-                    d_t = _junction(db, prev[1], prev[2], step, cand_t[0], cand_t[1])
-                    pick = "text" if d_t < d_a else "audio"
-                    label = pick
-        chosen = cand_a if pick == "audio" else cand_t
-        last = emit(q, chosen[0], chosen[1])
-        prev = (last, chosen[0], chosen[1])
-        choices.append(label)
-        audio_cands.append((cand_a[0], cand_a[1]) if cand_a else (-1, -1))
-        text_cands.append((cand_t[0], cand_t[1]) if cand_t else (-1, -1))
-    return _result(out_codes, out_window, out_position, choices, audio_cands, text_cands, starts, options)
+            step.both(rec, use_phase)
+        _, _, w, p, _, start = rec.chosen
+        prev_code = rec.emit(db, q, k, w, p)
+        tail = _tail(db, w, start, options.step_codes) if use_phase else None
+    return rec.result(options, plan, ran_as, seed)
 
 
-def _result(codes, window, position, choices, audio_cands, text_cands, starts, options):
-    substituted = [options.substitutions.get(c, c) for c in codes]
-    return SearchResult(
-        codes=np.array(substituted, dtype=np.int64),
-        window=np.array(window, dtype=np.int64),
-        position=np.array(position, dtype=np.int64),
-        step_choice=np.array(choices, dtype="<U6"),
-        audio_candidates=np.array(audio_cands, dtype=np.int64).reshape(len(starts), 2),
-        text_candidates=np.array(text_cands, dtype=np.int64).reshape(len(starts), 2),
-        step_query_position=np.array(starts, dtype=np.int64),
-    )
+def _tables(db, query, q, usable, n_pos, use_audio, use_text):
+    """modality -> {code: (best distance, window, position)} for query code q."""
+    tables = {}
+    if use_audio:
+        q_taps = taps(query.audio_units[q // WINDOW_CODES].tolist(), q % WINDOW_CODES)
+        db_units = [db.audio_units[w].tolist() for w in range(db.n_windows)]
+        tables["audio"] = _best_per_code(db, usable, n_pos, lambda w, p: levenshtein(q_taps, taps(db_units[w], p)))
+    if use_text:
+        q_text = query.text[q].tolist()
+        tables["text"] = _best_per_code(
+            db, usable, n_pos, lambda w, p: snap(cosine_distance(q_text, db.text[w, p].tolist())))
+    return tables
+
+
+class _Step:
+    """One step's candidates and choice, written out case by case."""
+
+    def __init__(self, db, options, tables, term, pose, allowed, tail):
+        self.db, self.options, self.tables, self.term = db, options, tables, term
+        self.pose, self.allowed, self.tail, self.rule = pose, allowed, tail, options.tie_rank
+
+    def scored(self, modalities):
+        """(value, low, high) of pose + each modality's rank, added in that order (the order sums round in)."""
+        out = [list(self.pose[i]) for i in range(3)]
+        for m in modalities:
+            out = [[out[i][c] + self.term[m][i][c] for c in range(len(out[i]))] for i in range(3)]
+        return out
+
+    def cand(self, m, c, score):
+        """(modality, code, window, position, score, first phase frame)."""
+        _, w, p = self.tables[m][c]
+        return (m, c, w, p, score, phase_frame(p, m, self.options.phase_index))
+
+    def junction(self, c):
+        return _junction(self.db, self.tail, c[2], c[5])
+
+    def coin(self, rec, rs):
+        """Released no-phase rule: best code by pose + audio + text; a coin picks its audio or text position."""
+        value, low, high = self.scored(["audio", "text"])
+        c = _order(self.allowed, value, self.pose[0], self.rule)[0]
+        a, t = self.cand("audio", c, value[c]), self.cand("text", c, value[c])
+        chosen = a if rs.rand() > 0.5 else t
+        tied = _tied(self.allowed, low, high, [c])
+        rec.step(chosen[0], a, t, audio_tied=tied, text_tied=tied, chosen=chosen)
+
+    def top_two(self, rec, m):
+        """Ablation: the two best codes of modality m; phase picks the smoother (the first on a tie)."""
+        value, low, high = self.scored([m])
+        top = _order(self.allowed, value, self.pose[0], self.rule)[:2]
+        first = self.cand(m, top[0], value[top[0]])
+        second = self.cand(m, top[1], value[top[1]]) if len(top) > 1 else None
+        runner = second is not None and self.tail is not None and self.junction(second) < self.junction(first)
+        tied = _tied(self.allowed, low, high, top)
+        rec.step(m, first if m == "audio" else None, first if m == "text" else None,
+                 audio_tied=m == "audio" and tied, text_tied=m == "text" and tied,
+                 chosen=second if runner else first, runner_up=second, picked_runner_up=runner)
+
+    def both(self, rec, use_phase):
+        """Full search (and the score rule without phase): best audio and best text candidate."""
+        got, flags = {}, {}
+        for m in self.tables:
+            value, low, high = self.scored([m])
+            c = _order(self.allowed, value, self.pose[0], self.rule)[0]
+            got[m] = self.cand(m, c, value[c])
+            flags[m] = _tied(self.allowed, low, high, [c])
+        a, t = got.get("audio"), got.get("text")
+        if t is None or a is None:
+            chosen = a or t
+            label = chosen[0]
+        else:
+            chosen = t if t[4] < a[4] else a  # smaller combined score; audio on a tie
+            label = chosen[0]
+            if use_phase and self.tail is None:
+                label = "first"
+            elif use_phase:
+                chosen = t if self.junction(t) < self.junction(a) else a
+                label = chosen[0]
+        rec.step(label, a, t, audio_tied=flags.get("audio", False), text_tied=flags.get("text", False),
+                 chosen=chosen)
+
+class _Record:
+    """Output codes and per-step fields, filled step by step."""
+
+    def __init__(self, n_out):
+        self.codes, self.window, self.position = [0] * n_out, [0] * n_out, [0] * n_out
+        self.labels, self.audio, self.text, self.runner, self.picked = [], [], [], [], []
+        self.audio_tied, self.text_tied, self.step_tied = [], [], []
+        self.chosen = None
+
+    def emit(self, db, q, k, w, p):
+        for j in range(k):
+            self.codes[q + j] = int(db.codes[w, p + j])
+            self.window[q + j] = w
+            self.position[q + j] = p + j
+        return int(db.codes[w, p + k - 1])
+
+    def step(self, label, audio, text, audio_tied=False, text_tied=False, chosen=None, runner_up=None,
+             picked_runner_up=False):
+        def pair(c):
+            return (c[2], c[3]) if c else (-1, -1)
+
+        self.chosen = chosen
+        self.labels.append(label)
+        self.audio.append(pair(audio))
+        self.text.append(pair(text))
+        self.runner.append(pair(runner_up))
+        self.picked.append(picked_runner_up)
+        self.audio_tied.append(bool(audio_tied))
+        self.text_tied.append(bool(text_tied))
+        self.step_tied.append(bool(chosen is not None and (audio_tied if chosen[0] == "audio" else text_tied)))
+
+    def result(self, options, plan, ran_as, seed):
+        n = len(plan)
+        substituted = [options.substitutions.get(c, c) for c in self.codes]
+        return SearchResult(
+            codes=np.array(substituted, dtype=np.int64),
+            window=np.array(self.window, dtype=np.int64),
+            position=np.array(self.position, dtype=np.int64),
+            step_choice=np.array(self.labels, dtype="<U6"),
+            audio_candidates=np.array(self.audio, dtype=np.int64).reshape(n, 2),
+            text_candidates=np.array(self.text, dtype=np.int64).reshape(n, 2),
+            step_query_position=np.array([q for q, _ in plan], dtype=np.int64),
+            ran_as=ran_as, tie_rank=options.tie_rank,
+            runner_up=np.array(self.runner, dtype=np.int64).reshape(n, 2),
+            picked_runner_up=np.array(self.picked, dtype=bool),
+            audio_tied=np.array(self.audio_tied, dtype=bool), text_tied=np.array(self.text_tied, dtype=bool),
+            step_tied=np.array(self.step_tied, dtype=bool), seed=seed,
+        )

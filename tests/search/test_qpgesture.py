@@ -9,16 +9,19 @@ import pytest
 from pipeline.demo.synthetic_search import synthetic_database, synthetic_query
 from pipeline.search import qpgesture as S
 from pipeline.search.qpgesture import MatchingDatabase, SearchOptions, SearchQuery
+from pipeline.search.ranks import rank
+from pipeline.search.steps import step_grid
 from tests.search.reference import levenshtein, ranks, reference_search, tap_offsets, taps
 
 FIELDS = ("codes", "window", "position", "step_choice", "audio_candidates", "text_candidates",
-          "step_query_position")
+          "step_query_position", "runner_up", "picked_runner_up", "audio_tied", "text_tied", "step_tied")
 
 
 def assert_same(a: S.SearchResult, b: S.SearchResult) -> None:
     """Every output and per-step field is identical."""
     for name in FIELDS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.ran_as, a.tie_rank, a.seed) == (b.ran_as, b.tie_rank, b.seed)
 
 
 def both(db: MatchingDatabase, query: SearchQuery, options: SearchOptions | None = None) -> S.SearchResult:
@@ -131,15 +134,47 @@ def test_silence(db):
     both(db, silent, SearchOptions(mode="audio_only"))
 
 
-def test_no_text_means_audio_candidate_every_step(db, query):
+def test_no_text_runs_audio_only_with_phase_and_says_so(db, query):
     no_text = dataclasses.replace(query, text=None)
     result = both(db, no_text)
+    assert result.ran_as == "audio_only"
     assert (result.step_choice == "audio").all()
     assert (result.text_candidates == -1).all()
     assert_same(result, S.search(db, query, SearchOptions(use_text=False)))
     assert_same(result, S.search(db, query, SearchOptions(mode="audio_only")))
     with pytest.raises(ValueError, match="text"):
         S.search(db, no_text, SearchOptions(mode="text_only"))
+
+
+@pytest.mark.parametrize("mode", ["audio_only", "text_only"])
+def test_ablations_let_phase_pick_between_the_two_best_codes(db, query, mode):
+    result = S.search(db, query, SearchOptions(mode=mode))
+    assert result.ran_as == mode
+    first = result.audio_candidates if mode == "audio_only" else result.text_candidates
+    starts = np.stack([result.window[result.step_query_position], result.position[result.step_query_position]], 1)
+    np.testing.assert_array_equal(starts, np.where(result.picked_runner_up[:, None], result.runner_up, first))
+    assert result.picked_runner_up.any() and not result.picked_runner_up.all()
+    assert not result.picked_runner_up[0]  # no previous output to join at the first step
+    plain = S.search(db, query, SearchOptions(mode=mode, use_phase=False))  # the best code, every step
+    assert plain.ran_as == f"{mode}_no_phase" and not plain.picked_runner_up.any() and (plain.runner_up == -1).all()
+    np.testing.assert_array_equal(plain.window[plain.step_query_position],
+                                  (plain.audio_candidates if mode == "audio_only" else plain.text_candidates)[:, 0])
+
+
+SMALL_DIM = 16  # short text contexts keep the reference fast
+
+
+@pytest.mark.parametrize("switch", [
+    {"tie_rank": "average"}, {"tie_rank": "argsort"}, {"tie_rank": "stable"}, {"phase_index": "released"},
+    {"previous_code": "ranked_last"}, {"step_grid": "per_window"}, {"tail": "drop"},
+    {"first_step": "random_seed", "seed": 4}, {"mode": "no_phase", "no_phase_rule": "coin", "seed": 2},
+    {"mode": "audio_only", "tie_rank": "argsort", "step_grid": "per_window"}, {"mode": "text_only", "tail": "drop"},
+])
+def test_each_switch_matches_reference(switch):
+    db = synthetic_database(6, n_codes=12, seed=21, text_dim=SMALL_DIM)
+    query = synthetic_query(9.5, seed=22, text_dim=SMALL_DIM)
+    result = both(db, query, SearchOptions(**switch))
+    assert len(result.codes) == (60 if switch.get("tail") == "drop" else query.n_codes)
 
 
 def test_one_window_database(query):
@@ -182,7 +217,7 @@ def test_mask_of_windows_holding_no_best_position_changes_nothing():
     db = synthetic_database(120, n_codes=16, seed=8)
     query = synthetic_query(2.0, seed=8)
     full = S.search(db, query)
-    q, _ = S._step_grid(query.n_codes, 4)
+    q, _, _ = step_grid(query.n_codes, 4)
     index = S._position_index(db, np.ones(db.n_windows, dtype=bool), 4)
     used = set()
     for table in (S._audio_table(db, query, q, index, 4), S._text_table(db, query, q, index)):
@@ -285,7 +320,7 @@ def test_taps_read_the_right_units_and_pad_with_zero():
 def test_rank_ties_are_deterministic():
     x = np.array([2.0, 1.0, 2.0, 1.0, np.inf, 0.5, np.inf])
     expected = [3, 1, 4, 2, 5, 0, 6]
-    assert S._stable_rank(x).tolist() == expected
+    assert rank(x, "stable").value.tolist() == expected
     assert ranks(x.tolist()) == expected
     db = tie_heavy_database(6)
     query = synthetic_query(5.0, seed=1)

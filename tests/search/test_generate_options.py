@@ -1,0 +1,62 @@
+"""Generate's search options: --released, --tie-rank and the single switches, and what generate reports."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import numpy as np
+import pytest
+
+from flows.generate import make_options, search_notes
+from gesturedb.cli.generate import _seed, add_parser, search_switches
+from pipeline.demo.synthetic_search import synthetic_database, synthetic_query
+from pipeline.search.options import RELEASED
+from pipeline.search.qpgesture import search
+from warehouse.search_db import LoadedDatabase
+
+
+@pytest.fixture(scope="module")
+def loaded() -> LoadedDatabase:
+    """A small synthetic database dressed as a loaded one: 4 windows of two takes."""
+    db = synthetic_database(4, n_codes=16, seed=3, text_dim=16)
+    return LoadedDatabase(db, None, [2], "train", np.array(["a", "a", "b", "b"], dtype=object), np.arange(4),
+                          np.array(["neutral"] * 4, dtype=object))
+
+
+def parse(*argv: str) -> argparse.Namespace:
+    """`gesturedb generate` arguments."""
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers(), "generate")
+    return parser.parse_args(["generate", "--warehouse", "w", "--audio", "a.wav", "--speaker", "2", *argv])
+
+
+def test_defaults_are_ours(loaded):
+    args = parse()
+    opts = make_options(loaded, "full", seed=_seed(args), tie_rank=args.tie_rank, released=args.released,
+                        switches=search_switches(args))
+    assert opts.released_differences() == {} and opts.tie_rank == "min" and opts.seed == 0
+
+
+def test_released_with_one_switch_back(loaded):
+    args = parse("--released", "--step-grid", "global", "--exclude-take", "b")
+    opts = make_options(loaded, "audio_only", exclude_takes=["b"], seed=_seed(args), tie_rank=args.tie_rank,
+                        released=args.released, switches=search_switches(args))
+    assert opts.released_differences() == {k: v for k, v in RELEASED.items() if k != "step_grid"}
+    assert opts.step_grid == "global" and opts.seed == 123456 and opts.mode == "audio_only"
+    assert opts.window_mask.tolist() == [True, True, False, False]
+    args = parse("--tie-rank", "average", "--tail", "drop", "--seed", "5")
+    opts = make_options(loaded, seed=_seed(args), tie_rank=args.tie_rank, switches=search_switches(args))
+    assert opts.released_differences() == {"tail": "drop"} and opts.tie_rank == "average" and opts.seed == 5
+    with pytest.raises(ValueError, match="unknown search switches"):
+        make_options(loaded, switches={"grid": "global"})
+
+
+def test_notes_say_what_ran_the_dropped_tail_and_the_ties(loaded):
+    query = synthetic_query(9.0, seed=1, text_dim=16)
+    no_text = dataclasses.replace(query, text=None)
+    notes = search_notes(search(loaded.db, no_text, make_options(loaded)), "full", query.n_codes)
+    assert notes[0].startswith("mode full ran as audio_only") and notes[-1].startswith("ties (min ranks)")
+    dropped = search(loaded.db, query, make_options(loaded, released=True, seed=1))
+    notes = search_notes(dropped, "full", query.n_codes)
+    assert len(dropped.codes) == 60 and any("7 codes after the last whole 4 s window" in n for n in notes)
+    assert notes[-1].startswith("ties (argsort ranks)")
