@@ -86,7 +86,7 @@ def prefect_harness():
 
 @pytest.fixture(scope="session")
 def encoded_warehouse(tmp_path_factory, prefect_harness):
-    """A small demo warehouse, ingested, with all four encoders trained briefly and every take encoded."""
+    """A small demo warehouse, ingested, with all five encoders trained briefly and every take encoded."""
     from flows.encode import run_encode
     from flows.ingest import run_ingest
     from flows.train import run_train

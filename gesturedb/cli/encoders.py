@@ -20,8 +20,8 @@ from gesturedb.cli.common import (
 
 TRAIN_DESCRIPTION = ("Train the gesture VQ-VAE and the DeepPhase PAE on a split's poses, train vq-wav2vec audio units "
                      "on its audio (or register an official vq-wav2vec checkpoint with --vqwav2vec; MFCC k-means "
-                     "units, the baseline, with --kind audio_units_mfcc), and register the sentence-embedding text "
-                     "encoder. Each gets an `encoders` row (encoder_id = content hash) and a checkpoint under "
+                     "units, the baseline, with --kind audio_units_mfcc), register the sentence-embedding text "
+                     "encoder, and train the GENEA FGD autoencoder that evaluate scores FGD with. Each gets an `encoders` row (encoder_id = content hash) and a checkpoint under "
                      "WAREHOUSE/models/.")
 ENCODE_DESCRIPTION = ("Write gesture_codes, phase, audio_units and text_context for every committed take that "
                       "lacks rows from the chosen encoder (newest of each kind unless --encoder).")
@@ -30,7 +30,7 @@ ENCODE_DESCRIPTION = ("Write gesture_codes, phase, audio_units and text_context 
 def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train (or register) the encoders on the warehouse", description=TRAIN_DESCRIPTION)
     add_warehouse_option(p)
-    add_kind_option(p, "encoder to train; repeat for several (default: all four)")
+    add_kind_option(p, "encoder to train; repeat for several (default: all five)")
     p.add_argument("--profile", choices=["small", "paper"], default="small",
                    help="small: CPU-sized models for the demo and tests (default); paper: QPGesture's sizes")
     p.add_argument("--split", default="train", help="split to train on (default: train)")
@@ -56,7 +56,7 @@ def _add_encode(sub) -> None:
     p = sub.add_parser("encode", help="encode every take with the newest encoders (incremental)",
                        description=ENCODE_DESCRIPTION)
     add_warehouse_option(p)
-    add_kind_option(p, "which encoders to run; repeat for several (default: all four)")
+    add_kind_option(p, "which encoders to run; repeat for several (default: every kind that writes per-take tables)")
     p.add_argument("--encoder", action="append", help="use this encoder_id for its kind (repeatable)")
     p.add_argument("--speakers", type=speakers, help="only these speaker ids")
     add_runner_option(p)

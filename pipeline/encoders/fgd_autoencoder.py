@@ -32,6 +32,7 @@ from torch import nn
 
 from pipeline.contract import FPS, UPPER_BODY_JOINT_COUNT
 from pipeline.encoders.config import ModelConfig
+from pipeline.encoders.model_state import model_state
 from pipeline.encoders.normalizer import fit_normalizer
 from pipeline.encoders.registry import (
     EncoderInput,
@@ -39,7 +40,7 @@ from pipeline.encoders.registry import (
     Fitted,
     TrainingSet,
     TrainRequest,
-    fit_pose_model,
+    fit_trained_model,
     register,
 )
 from pipeline.evaluation.fgd import sequence_windows, window_starts
@@ -228,14 +229,7 @@ def train_fgd(clips: list[np.ndarray], config: FGDConfig | None = None) -> Train
 
 def state_for_checkpoint(trained: TrainedFGD) -> dict:
     """Plain dict (tensors, floats, str-keyed dicts) that torch.load(weights_only=True) can read back."""
-    return {
-        "config": trained.config.to_dict(),
-        "state_dict": {k: v.detach().clone() for k, v in trained.model.state_dict().items()},
-        "mean": torch.from_numpy(np.asarray(trained.mean, dtype=np.float32).copy()),
-        "std": torch.from_numpy(np.asarray(trained.std, dtype=np.float32).copy()),
-        "history": [float(v) for v in trained.history],
-        "metrics": {k: float(v) for k, v in trained.metrics.items()},
-    }
+    return model_state(trained)
 
 
 def trained_from_checkpoint(state: dict) -> TrainedFGD:
@@ -249,7 +243,7 @@ def trained_from_checkpoint(state: dict) -> TrainedFGD:
 
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
-    return fit_pose_model(FGDConfig, train_fgd, state_for_checkpoint, data, request)
+    return fit_trained_model(FGDConfig, train_fgd, state_for_checkpoint, data, request)
 
 
 def _encode(trained: TrainedFGD, item: EncoderInput, config: dict) -> dict:

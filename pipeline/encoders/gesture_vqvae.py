@@ -21,8 +21,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar
 
 import numpy as np
@@ -33,8 +33,15 @@ from torch import nn
 from pipeline.contract import CODES_PER_WINDOW, FRAMES_PER_CODE, FRAMES_PER_WINDOW, PAPER_CODES, POSE_DIM
 from pipeline.encoders.config import ModelConfig
 from pipeline.encoders.normalizer import STD_FLOOR, fit_normalizer
-from pipeline.encoders.registry import (EncoderInput, EncoderKind, Fitted, TrainingSet, TrainRequest, fit_pose_model,
-                                        register)
+from pipeline.encoders.registry import (
+    EncoderInput,
+    EncoderKind,
+    Fitted,
+    TrainingSet,
+    TrainRequest,
+    fit_trained_model,
+    register,
+)
 
 DILATIONS = (1, 3, 9)
 SIGNATURE_REPEATS = CODES_PER_WINDOW
@@ -661,7 +668,7 @@ def trained_from_checkpoint(d: dict[str, Any], device: str | torch.device = "cpu
 
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
-    fitted = fit_pose_model(VQVAEConfig, train_vqvae, state_for_checkpoint, data, request)
+    fitted = fit_trained_model(VQVAEConfig, train_vqvae, state_for_checkpoint, data, request)
     fitted.n_codes = fitted.model.config.n_codes
     fitted.outputs = {"code_signatures": code_signatures(fitted.model)}
     return fitted

@@ -31,8 +31,8 @@ Choices the brief left open:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -42,9 +42,17 @@ from torch import nn
 
 from pipeline.contract import FPS, FRAMES_PER_WINDOW, PHASE_CHANNELS, POSE_DIM
 from pipeline.encoders.config import ModelConfig
+from pipeline.encoders.model_state import model_state
 from pipeline.encoders.normalizer import fit_normalizer
-from pipeline.encoders.registry import (EncoderInput, EncoderKind, Fitted, TrainingSet, TrainRequest, fit_pose_model,
-                                        register)
+from pipeline.encoders.registry import (
+    EncoderInput,
+    EncoderKind,
+    Fitted,
+    TrainingSet,
+    TrainRequest,
+    fit_trained_model,
+    register,
+)
 
 # Keeps the power-weighted mean frequency and sqrt finite (and differentiable) for a flat latent.
 _POWER_EPS = 1e-12
@@ -497,14 +505,7 @@ def encode_phase_naive(trained: TrainedPAE, take: np.ndarray, method: str = "dir
 
 def state_for_checkpoint(trained: TrainedPAE) -> dict:
     """Plain dict (tensors, floats, str-keyed dicts) that torch.load(weights_only=True) can read back."""
-    return {
-        "config": trained.config.to_dict(),
-        "state_dict": {k: v.detach().clone() for k, v in trained.model.state_dict().items()},
-        "mean": torch.from_numpy(np.asarray(trained.mean, dtype=np.float32).copy()),
-        "std": torch.from_numpy(np.asarray(trained.std, dtype=np.float32).copy()),
-        "history": [float(x) for x in trained.history],
-        "metrics": {k: float(v) for k, v in trained.metrics.items()},
-    }
+    return model_state(trained)
 
 
 def trained_from_checkpoint(d: dict) -> TrainedPAE:
@@ -524,7 +525,7 @@ def trained_from_checkpoint(d: dict) -> TrainedPAE:
 
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
-    return fit_pose_model(PAEConfig, train_pae, state_for_checkpoint, data, request)
+    return fit_trained_model(PAEConfig, train_pae, state_for_checkpoint, data, request)
 
 
 def _encode(trained: TrainedPAE, item: EncoderInput, config: dict) -> dict:

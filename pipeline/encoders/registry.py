@@ -278,9 +278,6 @@ def fit_trained_model(config_type: Any, train: Callable, to_state: Callable, dat
                   metrics=plain_metrics(metrics))
 
 
-fit_pose_model = fit_trained_model  # the name the two pose models import
-
-
 def loss_summary(history: dict | list) -> dict[str, float | None]:
     """First and last loss of a training run (means over 10 steps), from a history list or dict."""
     series = history.get("loss", next(iter(history.values()), [])) if isinstance(history, dict) else history
