@@ -34,7 +34,7 @@ def _group(name: str) -> str:
     return name if name in groups() else encoder_kind(name).group
 
 
-def _writes_tables(name: str) -> bool:
+def writes_tables(name: str) -> bool:
     """Whether a group or kind name has a kind that writes per-take tables."""
     kinds = kinds_of_group(name) if name in groups() else [encoder_kind(name)]
     return any(k.tables for k in kinds)
@@ -96,7 +96,7 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
     t0 = time.perf_counter()
     wh = Warehouse(warehouse).for_run(current_run_id())
     # kinds that write no per-take table (the FGD autoencoder) have nothing to encode
-    names = [n for n in check_kind_names(kinds) if _writes_tables(n)]
+    names = [n for n in check_kind_names(kinds) if writes_tables(n)]
     named = {encoder_kind(find_encoder(wh, "", e).kind).group: e for e in (encoder_ids or [])}
     summary = EncodeSummary()
     takes = list_takes(wh, speakers)

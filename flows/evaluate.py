@@ -14,6 +14,7 @@ from prefect.cache_policies import NO_CACHE
 import flows.settings  # noqa: F401  (environment first)
 from flows.generate import QueryEncoders, make_options, run_search
 from pipeline.contract import FPS, SAMPLE_RATE, frame_to_sample
+from pipeline.datasets.beat2 import SMPLX_MODEL_HELP
 from pipeline.evaluation.beat import mean_speeds, semantic_weights
 from pipeline.evaluation.inputs import Reference, Sequences
 from pipeline.evaluation.naming import method_label, query_seed
@@ -28,7 +29,15 @@ from pipeline.evaluation.protocol import (
 )
 from warehouse.annotations import semantic_labels
 from warehouse.catalog import build_catalog
-from warehouse.features import speaker_skeleton, split_segments, take_audio, take_poses, take_words, training_poses
+from warehouse.features import (
+    has_positions,
+    speaker_skeleton,
+    split_segments,
+    take_audio,
+    take_poses,
+    take_words,
+    training_poses,
+)
 from warehouse.models import LoadedEncoder, load_encoder
 from warehouse.rows import table_from_rows
 from warehouse.search_db import DatabaseEncoders, choose_encoders, load_matching_database
@@ -52,6 +61,7 @@ class SpeakerRun:
     rotmat: dict[str, list[np.ndarray]] = field(default_factory=dict)
     positions: dict[str, list[np.ndarray]] = field(default_factory=dict)
     mean_speed: np.ndarray | None = None
+    position_joints: tuple[str, ...] = ()  # the joints each positions array holds, in order
 
 
 def query_ranges(wh: Warehouse, split: str, speaker: int, max_seconds: float,
@@ -74,10 +84,13 @@ def evaluate_speaker(warehouse: str, speaker: int, split: str, db_split: str, me
     loaded = load_matching_database(wh, [speaker], db_split, enc)
     models = QueryEncoders.for_database(wh, enc)
     sk = speaker_skeleton(wh, speaker)
-    chain = upper_body_chain(sk.names, sk.parents, sk.offsets, sk.channels, sk.reference_row)
+    chain = upper_body_chain(sk.names, sk.parents, sk.offsets, sk.channels, sk.reference_row, joint_map=sk.joint_map)
+    if not has_positions(wh, speaker):
+        raise ValueError(f"speaker {speaker}'s takes have no bone lengths, so no positions to score: {SMPLX_MODEL_HELP}")
     ranges = query_ranges(wh, split, speaker, max_seconds, segment_seconds)
     labels = semantic_labels(wh, sorted({t.take_id for t, _, _ in ranges}))
-    out = SpeakerRun(rotmat={m: [] for m in methods}, positions={m: [] for m in methods})
+    out = SpeakerRun(rotmat={m: [] for m in methods}, positions={m: [] for m in methods},
+                     position_joints=chain.position_joints)
     audios, poses = {}, {}
     for take, f0, f1 in ranges:  # one query per range (or segment)
         if take.take_id not in audios:
@@ -206,7 +219,7 @@ def evaluate(warehouse: str, split: str = "test", speakers: list[int] | None = N
                   f"database split {db_split}", file=sys.stderr)
             print(f"\nspeaker {spk}, split {split}, {len(got.truth)} sequences, database split {db_split}")
             print(_encoders_line(enc, fgd))
-        for protocol in chosen:
+        for protocol in (p.for_positions(got.position_joints) for p in chosen):
             rows = score_methods(protocol, seqs, reference)
             for row in rows:
                 row.speaker_id = spk

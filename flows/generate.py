@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.beat.take import Skeleton
 from pipeline.contract import (
     CODES_PER_WINDOW,
     FPS,
@@ -20,6 +19,7 @@ from pipeline.contract import (
     codes_for_seconds,
     frames_for_seconds,
 )
+from pipeline.datasets.take import Skeleton
 from pipeline.encoders.registry import EncoderInput
 from pipeline.search.options import RELEASED
 from pipeline.search.qpgesture import SearchOptions, SearchQuery, SearchResult, search
@@ -70,12 +70,13 @@ def query_from_speech(models: QueryEncoders, audio: np.ndarray, words: tuple | N
 
 
 def codes_to_motion(models: QueryEncoders, codes: np.ndarray, skeleton, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """Decode codes to rotation matrices (F, 135) and full-skeleton BVH channels (F, C) at 60 fps."""
+    """Decode codes to rotation matrices (F, 9 J) and full-skeleton BVH channels (F, C) at 60 fps."""
     from pipeline.encoders.gesture_vqvae import decode_codes
     from pipeline.motion.upper_body import rotmat_to_motion
 
     rotmat = decode_codes(models.gesture.model, np.asarray(codes))[:n_frames]
-    return rotmat, rotmat_to_motion(rotmat, skeleton.names, skeleton.channels, skeleton.reference_row)
+    return rotmat, rotmat_to_motion(rotmat, skeleton.names, skeleton.channels, skeleton.reference_row,
+                                    joint_map=skeleton.joint_map)
 
 
 def write_motion_bvh(path: str | Path, skeleton, motion: np.ndarray) -> Path:

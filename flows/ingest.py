@@ -15,13 +15,14 @@ from prefect.task_runners import ThreadPoolTaskRunner
 
 import flows.settings  # noqa: F401  (environment first)
 from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner, workers_reach_this_prefect
-from pipeline.beat.take import IngestOptions, commit_id_for, process_take
 from pipeline.contract import PIPELINE_VERSION
+from pipeline.datasets import recipe as dataset_recipe
+from pipeline.datasets.take import IngestOptions, commit_id_for
 from pipeline.errors import InputError
-from pipeline.formats.sources import TakeSource, discover_takes, sha256_file
+from pipeline.formats.sources import TakeSource, sha256_file
 from warehouse.catalog import build_catalog
 from warehouse.maintenance import compact, maintain
-from warehouse.rows import error_table, skeleton_table, take_tables
+from warehouse.rows import error_table, joint_map_table, skeleton_table, take_tables
 from warehouse.runs import record_run
 from warehouse.store import Warehouse
 
@@ -73,11 +74,11 @@ def _error_rows(source: TakeSource, exc: BaseException, severity: str, attempt: 
 @task(name="ingest-take", task_run_name="ingest-{source.take_id}", retries=2, retry_delay_seconds=0.5,
       retry_condition_fn=_retry_on_io, cache_policy=NO_CACHE)
 def ingest_take(source: TakeSource, wh: Warehouse, options: IngestOptions,
-                committed: dict[str, str], failed_before: dict[str, str]) -> TakeOutcome:
+                committed: dict[str, str], failed_before: dict[str, str], dataset: str = "beat") -> TakeOutcome:
     """Parse one take and commit it, or record why it failed; skip it when its sources are unchanged."""
     t0 = time.perf_counter()
     hashes = {role: (sha256_file(p) if p is not None else None) for role, p in source.files.items()}
-    commit_id = commit_id_for(hashes, options, PIPELINE_VERSION)
+    commit_id = commit_id_for(hashes, options, PIPELINE_VERSION, dataset)
     if committed.get(source.take_id) == commit_id:
         return TakeOutcome(source.take_id, "skipped", "unchanged", seconds=time.perf_counter() - t0)
     if failed_before.get(source.take_id) == commit_id:
@@ -85,13 +86,14 @@ def ingest_take(source: TakeSource, wh: Warehouse, options: IngestOptions,
                            seconds=time.perf_counter() - t0)
     speaker = source.speaker_id
     try:
-        take = process_take(source, options)
+        take = dataset_recipe(dataset).process(source, options)
     except InputError as exc:
         wh.record_errors(speaker, source.take_id, error_table(_error_rows(source, exc, "error", commit_id)))
         return TakeOutcome(source.take_id, "failed", str(exc), seconds=time.perf_counter() - t0)
     tables = take_tables(take, hashes, commit_id, datetime.now(timezone.utc))
     skeleton = (take.skeleton.skeleton_id, skeleton_table(take.skeleton, source.take_id))
-    wh.commit_take(speaker, source.take_id, commit_id, tables, skeleton)
+    wh.commit_take(speaker, source.take_id, commit_id, tables, skeleton,
+                   (take.joint_map.name, joint_map_table(take.joint_map)))
     if take.warnings:
         rows = [r for w in take.warnings for r in _error_rows(source, Warning(w.message), "warning", commit_id,
                                                               file=w.file, stage=w.stage, message=w.message)]
@@ -134,24 +136,30 @@ def _progress_line(i: int, n: int, o: TakeOutcome) -> str:
 
 
 @flow(name="ingest", log_prints=False, task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 1))
-def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split_rule: str = "beat",
+def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split_rule: str | None = None,
            rotation_convention: str = "physical", retry_failed: bool = False,
-           maintain_keep_days: float | None = None, quiet: bool = False) -> IngestSummary:
-    """Ingest every take under a BEAT folder into the warehouse, skipping unchanged takes.
+           maintain_keep_days: float | None = None, quiet: bool = False, dataset: str = "beat",
+           overlap: str = "trim", smplx_model: str | None = None) -> IngestSummary:
+    """Ingest every take of a dataset folder (`dataset`: its recipe) into the warehouse, skipping unchanged takes.
 
     A run that changed something ends by compacting what it wrote, and with `maintain_keep_days` also
     expires older snapshots (`gesturedb maintain`), as a scheduled deployment does."""
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
-    options = IngestOptions(rotation_convention=rotation_convention, split_rule=split_rule)
+    rec = dataset_recipe(dataset)
+    options = _options(rec, split_rule, rotation_convention, overlap, smplx_model)
     wh = Warehouse(warehouse).for_run(current_run_id())
     summary = IngestSummary(str(wh.root))
-    sources = discover_takes(source, set(speakers) if speakers else None)
+    sources = rec.prepare(Path(source), set(speakers) if speakers else None)
     build_catalog(wh)  # creates the lake on the first run; nothing (no snapshot) once it is current
+    others = [d for d in wh.datasets() if d != rec.name]
+    if others:  # speaker ids and joint maps are per dataset: one warehouse, one dataset
+        raise ValueError(f"warehouse {wh.root} holds {', '.join(others)} takes; ingest {rec.name} into a "
+                         f"warehouse of its own")
     committed = wh.committed_commits()
     failed_before = {} if retry_failed else _failed_before(wh)
-    futures = list(ingest_take.map(sources, unmapped(wh), unmapped(options),
-                                   unmapped(committed), unmapped(failed_before))) if sources else []
+    futures = list(ingest_take.map(sources, unmapped(wh), unmapped(options), unmapped(committed),
+                                   unmapped(failed_before), unmapped(rec.name))) if sources else []
     summary.outcomes = _collect(futures, sources, wh, quiet)
     summary.outcomes.sort(key=lambda o: o.take_id)
     if summary.count("ok") or summary.count("failed"):
@@ -161,13 +169,28 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
             if not quiet:
                 print(report.line, file=sys.stderr, flush=True)
     summary.seconds = time.perf_counter() - t0
-    record_run(wh, "ingest", started, {"source": source, "speakers": speakers, "split_rule": split_rule,
-                                       "rotation_convention": rotation_convention, "retry_failed": retry_failed,
+    record_run(wh, "ingest", started, {"source": source, "dataset": rec.name, "speakers": speakers,
+                                       "split_rule": options.split_rule, "rotation_convention": rotation_convention,
+                                       "overlap": overlap, "smplx_model": smplx_model, "retry_failed": retry_failed,
                                        "maintain_keep_days": maintain_keep_days},
                describe_task_runner(), summary.line)
     if not quiet:
         print(summary.line, file=sys.stderr, flush=True)
     return summary
+
+
+def _options(rec, split_rule: str | None, rotation_convention: str, overlap: str,
+             smplx_model: str | None) -> IngestOptions:
+    """The ingest options of one run, checked against the dataset's recipe."""
+    if smplx_model is not None:
+        if rec.name != "beat2":
+            raise ValueError(f"--smplx-model is for SMPL-X datasets (beat2), not {rec.name}")
+        if not Path(smplx_model).is_file():
+            raise FileNotFoundError(f"SMPL-X model file {smplx_model} not found")
+    return IngestOptions(rotation_convention=rotation_convention,
+                         split_rule=rec.check_split_rule(split_rule or rec.split_rules[0]), overlap=overlap,
+                         smplx_model=str(Path(smplx_model).resolve()) if smplx_model else None,
+                         smplx_model_sha256=sha256_file(smplx_model) if smplx_model else None)
 
 
 def run_ingest(source: str | Path, warehouse: str | Path, workers: int = 0, runner: str = "threads",

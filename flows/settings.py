@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 # Set before Prefect is imported anywhere: the machine has no internet and must not try to reach it.
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")

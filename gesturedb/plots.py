@@ -1,4 +1,4 @@
-"""Figures for code statistics: bar charts of code frequencies and 3D stick figures of poses."""
+"""Figures: bar charts of code frequencies, 3D stick figures of poses, the alignment of takes' lengths."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -24,6 +24,37 @@ def code_bar_chart(codes: list[int], fractions: list[float], title: str, path: s
     ax.set_xlabel("gesture code")
     ax.set_ylabel("share of units (%)")
     ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def alignment_plot(rows: dict[str, list], path: str | Path) -> Path:
+    """Audio and transcript duration against motion duration, one point per take, the cut marked; y = x is aligned."""
+    plt = _pyplot()
+    motion = np.asarray(rows["motion_s"], float)
+    audio = np.asarray(rows["audio_s"], float)
+    words = np.asarray([np.nan if w is None else w for w in rows["words_s"]], float)
+    cut = np.asarray(rows["cut_s"], float)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+    top = float(np.nanmax(np.r_[motion, audio, words, 1.0]))
+    ax.plot([0, top], [0, top], color="#999999", lw=1, label="same length")
+    ax.scatter(motion, audio, s=18, color="#3b6ea8", label="audio")
+    ax.scatter(motion, words, s=18, marker="x", color="#c0504d", label="last word")
+    ax.set_xlabel("motion (s)")
+    ax.set_ylabel("audio / last word (s)")
+    ax.set_title("lengths per take")
+    ax.legend(loc="upper left")
+    order = np.argsort(audio - motion)
+    x = np.arange(len(order))
+    bx.axhline(0, color="#999999", lw=1)
+    bx.bar(x, (audio - motion)[order], color="#3b6ea8", label="audio - motion")
+    bx.plot(x, (cut - motion)[order], "k_", ms=10, label="cut - motion")
+    bx.set_xticks(x, [rows["take_id"][i] for i in order], rotation=90, fontsize=6)
+    bx.set_ylabel("seconds")
+    bx.set_title("differences and the cut (overlap rule)")
+    bx.legend(loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

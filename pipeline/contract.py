@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 # Bumped whenever a stage changes what it writes; takes ingested by another version are re-ingested.
-PIPELINE_VERSION = "2"
+PIPELINE_VERSION = "3"
 
 # Motion
 FPS = 60  # frames per second of every stored pose sequence (BEAT's 120 fps BVH is resampled)

@@ -51,3 +51,15 @@ class MotionError(InputError):
     """A BVH that parses but cannot give upper-body features (missing joints, too few frames)."""
 
     stage = "motion"
+
+
+class AlignmentError(InputError):
+    """A take whose motion and audio lengths differ by more than the overlap rule `refuse` allows."""
+
+    stage = "alignment"
+
+
+class DatasetError(InputError):
+    """A dataset file (a split list, metadata, a motion archive) that is missing or does not say what it must."""
+
+    stage = "dataset"

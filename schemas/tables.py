@@ -40,36 +40,45 @@ class TableSpec:
 
 _ts = pa.timestamp("us", tz="UTC")
 
-TAKES = TableSpec("takes", 1, "One row per committed take: identity, timing and source fingerprints.", (
-    ("take_id", pa.string(), "BEAT take name, e.g. 2_scott_0_1_1"),
-    ("speaker_name", pa.string(), "speaker name from the take name"),
-    ("recording_type", pa.int8(), "0/1 English speech/conversation, 2/3 Chinese, 4/5 Spanish, 6/7 Japanese"),
-    ("language", pa.string(), "language of the recording type"),
-    ("is_conversation", pa.bool_(), "odd recording types are conversations"),
-    ("start_id", pa.int16(), "first sequence id in the take name"),
-    ("end_id", pa.int16(), "last sequence id in the take name"),
-    ("emotion", pa.string(), "emotion by speech take id; conversation takes are neutral"),
-    ("source_fps", pa.int16(), "BVH frame rate, round(1 / Frame Time)"),
-    ("source_frames", pa.int32(), "complete data lines in the BVH"),
-    ("header_frames", pa.int32(), "the BVH's Frames: header value"),
+TAKES = TableSpec("takes", 2, "One row per committed take: identity, timing and source fingerprints (v2: the "
+                  "dataset, its joint map, the alignment of motion, audio and words, and the overlap rule).", (
+    ("take_id", pa.string(), "take name: BEAT's 2_scott_0_1_1, GENEA's trn_2023_v0_000_main-agent, ZEGGS's file stem"),
+    ("speaker_name", pa.string(), "speaker name (BEAT: from the take name; GENEA: ID_<n>; ZEGGS: zeggs)"),
+    ("recording_type", pa.int8(), "BEAT: 0/1 English speech/conversation, 2/3 Chinese, 4/5 Spanish, 6/7 Japanese"),
+    ("language", pa.string(), "language of the recording"),
+    ("is_conversation", pa.bool_(), "BEAT's odd recording types; every GENEA take"),
+    ("start_id", pa.int16(), "BEAT: first sequence id in the take name"),
+    ("end_id", pa.int16(), "BEAT: last sequence id in the take name"),
+    ("emotion", pa.string(), "BEAT: emotion by speech take id (conversations neutral); ZEGGS: the style"),
+    ("source_fps", pa.int16(), "motion file frame rate, round(1 / frame time)"),
+    ("source_frames", pa.int32(), "complete frames in the motion file"),
+    ("header_frames", pa.int32(), "the BVH's Frames: header value (the frame count of an SMPL-X archive)"),
     ("fps", pa.int16(), "frame rate of poses (60)"),
-    ("n_frames", pa.int32(), "frames in poses"),
+    ("n_frames", pa.int32(), "frames in poses: the overlap the take is cut to, at 60 fps"),
     ("duration_s", pa.float64(), "n_frames / fps"),
-    ("audio_duration_s", pa.float64(), "decoded audio length"),
-    ("audio_motion_diff_s", pa.float64(), "audio_duration_s - motion duration"),
+    ("audio_duration_s", pa.float64(), "decoded audio length, before the cut"),
+    ("audio_motion_diff_s", pa.float64(), "audio_duration_s - source motion duration"),
     ("audio_mismatch", pa.bool_(), "audio and motion lengths differ by more than 1 s"),
     ("rotation_convention", pa.string(), "physical (channel-order Euler) or qpgesture (scipy ZXY on XYZ triples)"),
-    ("split_rule", pa.string(), "beat or qpgesture"),
+    ("split_rule", pa.string(), "beat or qpgesture (BEAT), csv (BEAT2), folders (GENEA 2023), style (ZEGGS)"),
     ("skeleton_id", pa.string(), "skeletons.skeleton_id of this take's hierarchy"),
-    ("bvh_path", pa.string(), "source BVH path as given"),
-    ("bvh_sha256", pa.string(), "sha256 of the BVH"),
+    ("bvh_path", pa.string(), "source motion path as given (BVH, or BEAT2's .npz)"),
+    ("bvh_sha256", pa.string(), "sha256 of the motion file"),
     ("wav_sha256", pa.string(), "sha256 of the audio file"),
-    ("textgrid_sha256", pa.string(), "sha256 of the TextGrid"),
+    ("textgrid_sha256", pa.string(), "sha256 of the words file (TextGrid or GENEA tsv), null without one"),
     ("semantic_sha256", pa.string(), "sha256 of the semantic .txt, null when absent"),
     ("emotion_sha256", pa.string(), "sha256 of the emotion .csv, null when absent"),
     ("pipeline_version", pa.string(), "gesturedb pipeline version that wrote the take"),
     ("commit_id", pa.string(), "hash of sources, options and pipeline version; rows of other tables carry it"),
     ("ingested_at", _ts, "commit time"),
+    ("dataset", pa.string(), "recipe that read the take: beat, beat2, genea2023, zeggs (v2; null: beat)"),
+    ("joint_map", pa.string(), "joint_maps.joint_map of its poses: which joints, so how wide (v2; null: beat)"),
+    ("has_positions", pa.bool_(), "false when the skeleton has no bone lengths (BEAT2 without --smplx-model)"),
+    ("source_frame_time", pa.float64(), "the motion file's frame time, seconds (BVH Frame Time:)"),
+    ("motion_s", pa.float64(), "source_frames x source_frame_time"),
+    ("header_motion_s", pa.float64(), "header_frames x source_frame_time"),
+    ("words_duration_s", pa.float64(), "end of the last word before the cut, null without words"),
+    ("overlap", pa.string(), "rule that cut the take: trim, pad or refuse (README: Lengths that don't match)"),
 ))
 
 SPLITS = TableSpec("splits", 1, "Split membership as time ranges of takes (BEAT cuts some takes in halves).", (
@@ -92,14 +101,16 @@ SKELETONS = TableSpec("skeletons", 1, "Full BVH hierarchies, one row per joint, 
     ("end_site_offset", pa.list_(pa.float64(), 3), "End Site OFFSET of a leaf joint, else null"),
     ("reference_values", pa.list_(pa.float32()), "this joint's channel values in the reference frame"),
     ("frame_time", pa.float64(), "source frame time"),
-    ("source_take_id", pa.string(), "take whose data made the reference frame (per-channel median)"),
+    ("source_take_id", pa.string(), ("take whose data made the reference frame (per-channel median): the "
+                                     "smallest take id that uses the skeleton, whatever the ingest order")),
 ), layout="global")
 
-POSES = TableSpec("poses", 1, "Upper-body rotation matrices at 60 fps, one row per frame.", (
+POSES = TableSpec("poses", 2, "Upper-body rotation matrices at 60 fps, one row per frame (v2: as wide as the "
+                  "take's joint map).", (
     ("take_id", pa.string(), "take"),
     ("frame", pa.int32(), "frame index at 60 fps"),
-    ("rotmat", pa.list_(pa.float32(), POSE_DIM),
-     "15 joints (Spine..LeftHand) x row-major 3x3 local rotation"),
+    ("rotmat", pa.list_(pa.float32()),
+     f"the joint map's joints x row-major 3x3 local rotation ({POSE_DIM} values for BEAT's 15, Spine..LeftHand)"),
     ("commit_id", pa.string(), "take commit"),
 ))
 
@@ -112,7 +123,7 @@ AUDIO = TableSpec("audio", 1, "Where each take's audio is and what it decodes to
     ("source_sample_rate", pa.int32(), "rate in the file"),
     ("source_channels", pa.int16(), "channels in the file"),
     ("sample_rate", pa.int32(), "decoded rate (16000)"),
-    ("n_samples", pa.int64(), "decoded mono samples"),
+    ("n_samples", pa.int64(), "decoded mono samples (readers cut or pad them to the take's n_frames, v2 takes)"),
     ("duration_s", pa.float64(), "n_samples / sample_rate"),
     ("commit_id", pa.string(), "take commit"),
 ))
@@ -138,10 +149,19 @@ ANNOTATIONS = TableSpec("annotations", 1, "BEAT semantic (.txt) and emotion (.cs
     ("commit_id", pa.string(), "take commit"),
 ))
 
+JOINT_MAPS = TableSpec("joint_maps", 1, "Each joint map's joints: the upper-body name, the dataset's own joint, "
+                       "its place in a pose row.", (
+    ("joint_map", pa.string(), "joint map name (takes.joint_map)"),
+    ("joint_index", pa.int16(), "position in the pose row: values 9 * joint_index .. 9 * joint_index + 8"),
+    ("joint", pa.string(), "upper-body joint name (BEAT's: Spine .. LeftHand)"),
+    ("source_joint", pa.string(), "the dataset's name for it"),
+    ("pose_dim", pa.int16(), "values per pose row of this joint map"),
+), partition=None, layout="global")
+
 INGEST_ERRORS = TableSpec("ingest_errors", 1, "Every take that failed or warned, append-only history.", (
     ("take_id", pa.string(), "take (file stem when the name is not a BEAT name)"),
     ("file", pa.string(), "the file at fault"),
-    ("stage", pa.string(), "bvh, audio, textgrid, annotations, name, motion, io"),
+    ("stage", pa.string(), "bvh, audio, textgrid, annotations, name, motion, alignment, dataset, io"),
     ("error_class", pa.string(), "exception class"),
     ("message", pa.string(), "what is wrong"),
     ("severity", pa.string(), "error (take not committed) or warning (committed, flagged)"),
@@ -181,11 +201,11 @@ GESTURE_CODES = TableSpec("gesture_codes", 1, "One VQ-VAE code per 8 frames of 6
     ("take_commit_id", pa.string(), "takes.commit_id of the poses encoded"),
 ), layout="derived")
 
-CODE_SIGNATURES = TableSpec("code_signatures", 1, "Per code: mean decoded pose of 30 copies; pose distance = L2.", (
+CODE_SIGNATURES = TableSpec("code_signatures", 2, "Per code: mean decoded pose of 30 copies; pose distance = L2.", (
     ("encoder_id", pa.string(), "gesture VQ-VAE"),
     ("code", pa.int16(), "codebook index"),
-    ("signature", pa.list_(pa.float32(), POSE_DIM),
-     ("135-d pose in the encoder's signature_space: normalised features (default, as released) or "
+    ("signature", pa.list_(pa.float32()),
+     ("pose (v2: as wide as the poses trained on; 135 for BEAT) in the encoder's signature_space: normalised features (default, as released) or "
       "de-normalised rotation-matrix features")),
 ), partition=None, layout="global")
 
@@ -319,7 +339,7 @@ COMMIT_LOCK = TableSpec("commit_lock", 1, "One row that every commit replacing a
 DERIVED_TABLES = ("gesture_codes", "phase", "audio_units", "text_context")  # what encoders write
 
 TABLES: dict[str, TableSpec] = {t.name: t for t in
-                                (TAKES, SPLITS, SKELETONS, POSES, AUDIO, WORDS, ANNOTATIONS, INGEST_ERRORS,
+                                (TAKES, SPLITS, SKELETONS, POSES, AUDIO, WORDS, ANNOTATIONS, JOINT_MAPS, INGEST_ERRORS,
                                  ENCODERS, GESTURE_CODES, CODE_SIGNATURES, PHASE, PHASE_STATS, AUDIO_UNITS,
                                  AUDIO_UNIT_COUNTS, TEXT_CONTEXT, GENERATIONS, EVALUATIONS, RUNS, COMMIT_LOCK)}
 # the per-take summaries of derived tables, written by the warehouse with their source table

@@ -27,6 +27,17 @@ SUMMARY_VIEWS = {
         SELECT speaker_id, speaker_name, count(*) AS takes, round(sum(duration_s) / 60, 3) AS minutes,
                sum(n_frames) AS frames_60fps, count(*) FILTER (audio_mismatch) AS audio_mismatches
         FROM takes GROUP BY ALL ORDER BY speaker_id""",
+    # Lengths that don't match: per take, what motion, audio and words last, what the BVH header says, and the cut
+    "alignment": """
+        SELECT t.take_id, t.speaker_id, coalesce(t.dataset, 'beat') AS dataset, t.source_fps,
+               t.source_frame_time, t.source_frames, t.header_frames, t.header_frames - t.source_frames AS header_extra,
+               round(t.motion_s, 4) AS motion_s, round(t.header_motion_s, 4) AS header_motion_s,
+               round(t.audio_duration_s, 4) AS audio_s, round(t.words_duration_s, 4) AS words_s,
+               round(t.audio_duration_s - t.motion_s, 4) AS audio_minus_motion_s,
+               round(t.words_duration_s - t.motion_s, 4) AS words_minus_motion_s,
+               round(t.source_frames / nullif(t.audio_duration_s, 0), 3) AS implied_fps,
+               t.overlap, round(t.duration_s, 4) AS cut_s, t.audio_mismatch
+        FROM takes t ORDER BY t.speaker_id, t.take_id""",
     "error_summary": """
         SELECT severity, stage, error_class, count(*) AS events, count(DISTINCT take_id) AS takes,
                max("at") AS last_at, any_value(message) AS example

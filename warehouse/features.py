@@ -6,10 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.beat.take import Skeleton
 from pipeline.contract import FPS, FRAMES_PER_CODE, SAMPLE_RATE, frame_to_sample
+from pipeline.datasets.take import Skeleton
 from pipeline.encoders.registry import EncoderInput, TrainingSet
 from pipeline.formats.audio import load_audio
+from pipeline.motion.joint_maps import joint_map
 from warehouse.store import Warehouse
 
 
@@ -47,7 +48,7 @@ def list_takes(wh: Warehouse, speakers: list[int] | None = None, take_ids: list[
 
 
 def load_poses(wh: Warehouse, take_ids: list[str], snapshot: int | None = None) -> dict[str, np.ndarray]:
-    """Upper-body rotation-matrix frames (F, 135) float32 of each take."""
+    """Upper-body rotation-matrix frames (F, 9 x joints of the take's joint map) float32 of each take."""
     if not take_ids:
         return {}
     con = wh.connection()
@@ -151,14 +152,18 @@ def take_audio(wh: Warehouse, take_id: str, snapshot: int | None = None) -> np.n
     from pipeline.formats.sources import sha256_file
 
     con = wh.connection()
-    rows = con.execute(f"SELECT source_path, sha256 FROM {at('audio', snapshot)} WHERE take_id = ?",
-                       [take_id]).fetchall()
+    rows = con.execute(f"SELECT source_path, sha256, n_frames, overlap FROM {at('audio', snapshot)} "
+                       f"JOIN {at('takes', snapshot)} USING (take_id) WHERE take_id = ?", [take_id]).fetchall()
     if not rows:
         raise ValueError(f"take {take_id} has no audio row in {wh.root}")
-    path, sha = rows[0]
+    path, sha, n_frames, overlap = rows[0]
     if sha256_file(path) != sha:
         raise ValueError(f"{path}: audio file changed since take {take_id} was ingested; run `gesturedb ingest`")
-    return load_audio(path, SAMPLE_RATE).samples
+    samples = load_audio(path, SAMPLE_RATE).samples
+    if overlap is None:  # a take from before overlap rules: its audio as decoded
+        return samples
+    n = frame_to_sample(n_frames)  # the take's overlap rule cut its audio to its motion, or padded it with silence
+    return samples[:n] if len(samples) >= n else np.concatenate([samples, np.zeros(n - len(samples), samples.dtype)])
 
 
 def take_words(wh: Warehouse, take_ids: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray, list[str]]]:
@@ -178,12 +183,12 @@ def take_words(wh: Warehouse, take_ids: list[str]) -> dict[str, tuple[np.ndarray
 def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = None) -> Skeleton:
     """The skeleton most of a speaker's takes use (or the one named)."""
     con = wh.connection()
-    if skeleton_id is None:
-        found = con.execute("SELECT skeleton_id FROM takes WHERE speaker_id = ? GROUP BY 1 "
-                            "ORDER BY count(*) DESC, 1 LIMIT 1", [int(speaker_id)]).fetchall()
-        if not found:
-            raise ValueError(f"speaker {speaker_id} has no committed takes in {wh.root}")
-        skeleton_id = found[0][0]
+    found = con.execute("SELECT skeleton_id, any_value(joint_map) FROM takes WHERE speaker_id = ? "
+                        "AND (skeleton_id = ? OR ? IS NULL) GROUP BY 1 ORDER BY count(*) DESC, 1 LIMIT 1",
+                        [int(speaker_id), skeleton_id, skeleton_id]).fetchall()
+    if not found and skeleton_id is None:
+        raise ValueError(f"speaker {speaker_id} has no committed takes in {wh.root}")
+    skeleton_id, map_name = found[0] if found else (skeleton_id, None)
     rows = con.sql("SELECT * FROM skeletons WHERE skeleton_id = $id ORDER BY joint_index",
                    params={"id": skeleton_id}).to_arrow_table().to_pylist()
     if not rows:
@@ -197,9 +202,16 @@ def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = N
         end_site_parents=np.array([j for j, _ in ends], np.int32),
         end_site_offsets=np.array([o for _, o in ends], np.float64).reshape(-1, 3),
         reference_row=np.concatenate([np.asarray(r["reference_values"], np.float32) for r in rows]),
-        frame_time=float(rows[0]["frame_time"]))
+        frame_time=float(rows[0]["frame_time"]), joint_map=joint_map(map_name))
+
+
+def has_positions(wh: Warehouse, speaker_id: int) -> bool:
+    """Whether a speaker's skeleton has bone lengths (BEAT2 takes need --smplx-model for them)."""
+    row = wh.connection().execute("SELECT bool_and(coalesce(has_positions, true)) FROM takes WHERE speaker_id = ?",
+                                  [int(speaker_id)]).fetchone()
+    return bool(row[0]) if row and row[0] is not None else True
 
 
 def take_poses(wh: Warehouse, take: TakeInfo) -> np.ndarray:
-    """One take's poses (F, 135) float32, in frame order."""
+    """One take's poses (F, 9 x its joint map's joints; BEAT: 135) float32, in frame order."""
     return load_poses(wh, [take.take_id])[take.take_id]

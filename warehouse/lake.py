@@ -15,10 +15,11 @@ import json
 import os
 import random
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, TypeVar
+from typing import TypeVar
 
 import duckdb
 import pyarrow as pa
@@ -202,6 +203,9 @@ class Replace:
     where: str | None = None
     params: tuple = ()
     exclusive: bool = False
+    # (table, where, params): skip this change when `table` already has a row matching `where`, decided inside
+    # the transaction, so that a retried commit decides again against what the other commit stored
+    unless: tuple[str, str, tuple] | None = None
 
 
 def apply_changes(con: duckdb.DuckDBPyConnection, changes: list[Replace], message: str | None = None,
@@ -210,6 +214,10 @@ def apply_changes(con: duckdb.DuckDBPyConnection, changes: list[Replace], messag
     if any(change.exclusive for change in changes):
         con.execute(f"UPDATE {ALIAS}.commit_lock SET n = n + 1")
     for i, change in enumerate(changes):
+        if change.unless is not None:
+            table, where, params = change.unless
+            if con.execute(f'SELECT count(*) FROM {ALIAS}."{table}" WHERE {where}', list(params)).fetchone()[0]:
+                continue
         if change.where:
             con.execute(f'DELETE FROM {ALIAS}."{change.table}" WHERE {change.where}', list(change.params))
         if change.rows.num_rows:

@@ -7,14 +7,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyarrow as pa
 
-from pipeline.beat.take import ProcessedTake, Skeleton
 from pipeline.contract import (
     FRAMES_PER_CODE,
     PHASE_CHANNELS,
     PIPELINE_VERSION,
-    POSE_DIM,
     TEXT_DIM,
 )
+from pipeline.datasets.take import MISMATCH_LIMIT_S, ProcessedTake, Skeleton
+from pipeline.motion.joint_maps import JointMap
 from schemas import table_spec
 
 if TYPE_CHECKING:  # torch stays unimported for ingest
@@ -32,10 +32,24 @@ def _repeat(value: object, n: int) -> list:
     return [value] * n
 
 
+def _rows_of(flat: pa.Array, width: int) -> pa.ListArray:
+    """Equal-width rows of a flat array as a list column (poses and signatures are as wide as their joint map)."""
+    n = len(flat) // width if width else 0
+    return pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32) * width), flat)
+
+
+def joint_map_table(joint_map: JointMap) -> pa.Table:
+    """joint_maps rows of one joint map: one per joint."""
+    n = joint_map.n_joints
+    return _table("joint_maps", {"joint_map": _repeat(joint_map.name, n), "joint_index": np.arange(n, dtype=np.int16),
+                                 "joint": list(joint_map.joints), "source_joint": list(joint_map.source_joints),
+                                 "pose_dim": _repeat(joint_map.pose_dim, n)})
+
+
 def take_tables(take: ProcessedTake, hashes: dict[str, str | None], commit_id: str,
                 ingested_at: datetime) -> dict[str, pa.Table]:
     """The per-take tables (takes, splits, poses, audio, words, annotations) of one commit."""
-    name, tid = take.name, take.name.take_id
+    name, tid, al = take.name, take.name.take_id, take.alignment
     n = take.n_frames
     flat = pa.array(np.ascontiguousarray(take.rotmat_60fps, np.float32).ravel(), pa.float32())
     tables = {
@@ -47,13 +61,17 @@ def take_tables(take: ProcessedTake, hashes: dict[str, str | None], commit_id: s
             "header_frames": [take.header_frames], "fps": [60], "n_frames": [n],
             "duration_s": [take.duration_s], "audio_duration_s": [take.audio.duration_s],
             "audio_motion_diff_s": [take.audio_motion_diff_s],
-            "audio_mismatch": [abs(take.audio_motion_diff_s) > 1.0],
+            "audio_mismatch": [abs(take.audio_motion_diff_s) > MISMATCH_LIMIT_S],
             "rotation_convention": [take.options.rotation_convention],
             "split_rule": [take.options.split_rule], "skeleton_id": [take.skeleton.skeleton_id],
-            "bvh_path": [str(take.source.path("bvh"))], "bvh_sha256": [hashes.get("bvh")],
-            "wav_sha256": [hashes.get("wav")], "textgrid_sha256": [hashes.get("textgrid")],
+            "bvh_path": [str(take.source.path("bvh") or take.source.path("motion"))],
+            "bvh_sha256": [hashes.get("bvh") or hashes.get("motion")],
+            "wav_sha256": [hashes.get("wav")], "textgrid_sha256": [hashes.get("textgrid") or hashes.get("words")],
             "semantic_sha256": [hashes.get("semantic")], "emotion_sha256": [hashes.get("emotion")],
-            "pipeline_version": [PIPELINE_VERSION], "commit_id": [commit_id], "ingested_at": [ingested_at]}),
+            "pipeline_version": [PIPELINE_VERSION], "commit_id": [commit_id], "ingested_at": [ingested_at],
+            "dataset": [name.dataset], "joint_map": [take.joint_map.name], "has_positions": [take.has_positions],
+            "source_frame_time": [al.source_frame_time], "motion_s": [al.motion_s],
+            "header_motion_s": [al.header_motion_s], "words_duration_s": [al.words_s], "overlap": [al.overlap]}),
         "splits": _table("splits", {
             "take_id": _repeat(tid, len(take.splits)), "split": [s.split for s in take.splits],
             "start_s": [s.start_s for s in take.splits], "end_s": [s.end_s for s in take.splits],
@@ -62,7 +80,7 @@ def take_tables(take: ProcessedTake, hashes: dict[str, str | None], commit_id: s
         "poses": _table("poses", {
             "take_id": _repeat(tid, n),
             "frame": np.arange(n, dtype=np.int32),
-            "rotmat": pa.FixedSizeListArray.from_arrays(flat, POSE_DIM),
+            "rotmat": _rows_of(flat, take.joint_map.pose_dim),
             "commit_id": _repeat(commit_id, n)}),
         "audio": _table("audio", {
             "take_id": [tid], "source_path": [str(take.source.path("wav"))], "sha256": [hashes.get("wav")],
@@ -137,7 +155,8 @@ def code_signature_table(encoder_id: str, signatures: np.ndarray) -> pa.Table:
     """code_signatures rows: one per code of a VQ-VAE."""
     n = signatures.shape[0]
     return _table("code_signatures", {"encoder_id": _repeat(encoder_id, n), "code": np.arange(n, dtype=np.int16),
-                                      "signature": _fixed(signatures, POSE_DIM)})
+                                      "signature": _rows_of(pa.array(np.ascontiguousarray(signatures, np.float32)
+                                                                     .ravel()), signatures.shape[1])})
 
 
 def phase_table(take_id: str, features: PhaseFeatures, encoder_id: str, take_commit_id: str) -> pa.Table:

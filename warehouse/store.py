@@ -21,7 +21,8 @@ from warehouse.summaries import summaries_of
 PER_TAKE_TABLES = tuple(n for n, t in TABLES.items() if t.per_take)
 # The column that names one stored object of each global table: writing it again replaces it.
 GLOBAL_KEYS = {"encoders": "encoder_id", "code_signatures": "encoder_id", "generations": "generation_id",
-               "evaluations": "evaluation_id", "skeletons": "skeleton_id", "runs": "run_id"}
+               "evaluations": "evaluation_id", "skeletons": "skeleton_id", "runs": "run_id",
+               "joint_maps": "joint_map"}
 
 
 # One connection per thread and lake: opening one loads extensions and attaches (~0.2 s), and a DuckDB
@@ -108,7 +109,7 @@ class Warehouse:
         return table
 
     def commit_take(self, speaker_id: int, take_id: str, commit_id: str, tables: dict[str, pa.Table],
-                    skeleton: tuple[str, pa.Table] | None = None) -> int:
+                    skeleton: tuple[str, pa.Table] | None = None, joint_map: tuple[str, pa.Table] | None = None) -> int:
         """Replace one take's rows in every per-take table in one transaction; returns its snapshot.
 
         Encoder rows made from the take's earlier sources are removed with them: `encode` makes them anew.
@@ -121,15 +122,30 @@ class Warehouse:
         changes += [Replace(name, self._rows(name, table_spec(name).schema.empty_table(), speaker_id),
                             "take_id = ? AND take_commit_id <> ?", (take_id, commit_id))
                     for name in (*DERIVED_TABLES, *SUMMARY_TABLES)]
-        if skeleton is not None and not self._has_skeleton(skeleton[0]):  # content-addressed: stored once
+        if skeleton is not None and self._stores_skeleton(skeleton[0], take_id):
             skeleton_id, rows = skeleton
+            # Content-addressed and stored once; its reference frame comes from the smallest take id that uses it,
+            # so that a warehouse holds the same skeleton rows whatever order its takes were ingested in.
             changes.insert(0, Replace("skeletons", self._rows("skeletons", rows, speaker_id),
-                                      "skeleton_id = ?", (skeleton_id,), exclusive=True))
+                                      "skeleton_id = ?", (skeleton_id,), exclusive=True,
+                                      unless=("skeletons", "skeleton_id = ? AND source_take_id <= ?",
+                                              (skeleton_id, take_id))))
+        if joint_map is not None and not self._has_joint_map(joint_map[0]):
+            name, rows = joint_map  # a joint map is code, the same in every warehouse: stored once
+            changes.insert(0, Replace("joint_maps", self._rows("joint_maps", rows, None), "joint_map = ?", (name,),
+                                      exclusive=True, unless=("joint_maps", "joint_map = ?", (name,))))
         return self._commit(changes, f"ingest {take_id} {commit_id}", create=True)
 
-    def _has_skeleton(self, skeleton_id: str) -> bool:
+    def _has_joint_map(self, name: str) -> bool:
         con = self.connection(create=True)
-        return bool(con.execute("SELECT count(*) FROM skeletons WHERE skeleton_id = ?", [skeleton_id]).fetchone()[0])
+        return bool(con.execute("SELECT count(*) FROM joint_maps WHERE joint_map = ?", [name]).fetchone()[0])
+
+    def _stores_skeleton(self, skeleton_id: str, take_id: str) -> bool:
+        """Whether this take's commit (re)writes the skeleton: none stored yet, or stored from a larger take id."""
+        con = self.connection(create=True)
+        stored = con.execute("SELECT min(source_take_id) FROM skeletons WHERE skeleton_id = ?",
+                             [skeleton_id]).fetchone()[0]
+        return stored is None or take_id < stored
 
     def record_errors(self, speaker_id: int, take_id: str, table: pa.Table) -> None:
         """Append ingest_errors rows of one take (history is never rewritten)."""
@@ -191,6 +207,11 @@ class Warehouse:
             return empty if columns is None else empty.select(columns)
         cols = ", ".join(f'"{c}"' for c in columns) if columns else "*"
         return self.connection().sql(f'SELECT {cols} FROM "{table}"').to_arrow_table()
+
+    def datasets(self) -> list[str]:
+        """The datasets whose takes the warehouse holds (takes from before datasets were recorded are BEAT's)."""
+        t = self.read("takes", ["dataset"])
+        return sorted({d or "beat" for d in t.column("dataset").to_pylist()})
 
     def committed_commits(self) -> dict[str, str]:
         """take_id -> commit_id of every committed take."""

@@ -10,11 +10,11 @@ import logging
 import os
 import sys
 
-from gesturedb.cli import demo, encoders, generate, ingest, maintain, sql, stats
+from gesturedb.cli import demo, encoders, export, generate, ingest, maintain, preview, report, sql, stats
 
 EPILOG = "Run `gesturedb COMMAND --help` for each command's options. README.md has ready SQL queries."
-DESCRIPTION = ("BEAT mocap, audio and words -> a DuckLake warehouse (Parquet files, SQLite catalog, snapshots), "
-               "for QPGesture-style gesture search.")
+DESCRIPTION = ("Gesture datasets (BEAT, BEAT2, GENEA 2023, ZEGGS): mocap, audio and words -> a DuckLake warehouse "
+               "(Parquet files, SQLite catalog, snapshots), for QPGesture-style gesture search.")
 
 # Command name -> the module that registers and runs it, in the order `gesturedb --help` lists them.
 COMMANDS = {
@@ -23,11 +23,14 @@ COMMANDS = {
     "train": encoders,
     "encode": encoders,
     "stats": stats,
+    "report": report,
     "generate": generate,
     "evaluate": generate,
+    "preview": preview,
     "sql": sql,
     "snapshots": sql,
     "maintain": maintain,
+    "export": export,
     "schedule": ingest,
 }
 

@@ -142,6 +142,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def check_encode(args: argparse.Namespace) -> None:
     """Workers, kinds, then the warehouse, the --encoder ids and an encoder for every kind asked for."""
+    from flows.encode import writes_tables
     from warehouse.models import find_encoder
 
     at_least("--workers", args.workers, 0)
@@ -150,7 +151,8 @@ def check_encode(args: argparse.Namespace) -> None:
     wh = existing_warehouse(args.warehouse)
     check_encoder_ids(wh, args.encoder)
     for name in names:
-        find_encoder(wh, name)  # ValueError "no <kind> encoder in WAREHOUSE: run `gesturedb train` first"
+        if writes_tables(name):  # FGD's autoencoder writes nothing per take: encode never needs it
+            find_encoder(wh, name)  # ValueError "no <kind> encoder in WAREHOUSE: run `gesturedb train` first"
 
 
 def run_encode(args: argparse.Namespace) -> int:

@@ -40,7 +40,9 @@ def _add_generate(sub) -> None:
     p.add_argument("--textgrid", type=Path, help="its words; without one the text term is off")
     p.add_argument("--speaker", type=int, required=True, help="speaker whose database and skeleton to use")
     p.add_argument("--out", type=Path, help="BVH to write")
-    p.add_argument("--preview", type=Path, help="GIF stick-figure animation of the upper body")
+    p.add_argument("--preview", type=Path,
+                   help="stick-figure MP4 of the generated motion with the query speech (a .gif name: a GIF of "
+                        "the upper body, no sound)")
     p.add_argument("--split", default="train", help="database split (default: train)")
     p.add_argument("--mode", choices=MODES, default="full")
     p.add_argument("--exclude-take", action="append", default=[], help="control mask: leave out a take")
@@ -153,23 +155,30 @@ def _seed(args: argparse.Namespace) -> int:
 
 
 def run_generate(args: argparse.Namespace) -> int:
-    """`gesturedb generate`: search, decode, write the BVH (and the GIF preview, drawn here: flows draw nothing)."""
+    """`gesturedb generate`: search, decode, write the BVH (and the preview, drawn here: flows draw nothing)."""
     request = _request(args)
     from flows.generate import generate
 
     gen = generate(args.warehouse, request)
     if args.preview:
-        _preview(gen, args.preview)
+        _preview(gen, args.preview, args.audio)
     print(f"generation {gen.generation_id}: {len(gen.result.codes)} codes, {gen.n_frames} frames"
           + (f" -> {gen.output_bvh}" if gen.output_bvh else ""))
     return 0
 
 
-def _preview(gen, path: Path) -> None:
+def _preview(gen, path: Path, audio: Path) -> None:
+    """The MP4 of the generated motion with its query speech, or the GIF when the name ends in .gif."""
+    sk = gen.skeleton
+    if path.suffix.lower() != ".gif":
+        from gesturedb.cli.preview import write_motion_preview
+        from pipeline.contract import FPS
+
+        write_motion_preview(path, sk, gen.motion, FPS, audio)
+        return
     from gesturedb.plots import stick_animation
     from pipeline.motion.kinematics import forward_kinematics
 
-    sk = gen.skeleton
     stick_animation(forward_kinematics(sk.parents, sk.offsets, sk.channels, gen.motion), sk.parents, sk.names, path)
 
 

@@ -1,4 +1,4 @@
-"""`gesturedb ingest` and `gesturedb schedule`: BEAT folders into the warehouse, once or on a cron schedule."""
+"""`gesturedb ingest` and `gesturedb schedule`: dataset folders into the warehouse, once or on a cron schedule."""
 from __future__ import annotations
 
 import argparse
@@ -15,9 +15,12 @@ from gesturedb.cli.common import (
     speakers,
 )
 
-INGEST_DESCRIPTION = ("Ingest every take under SOURCE (<SOURCE>/<speaker>/<take>.{bvh,wav,TextGrid,txt,csv}) as "
-                      "a Prefect flow: one task per take, each committed atomically; unchanged takes are skipped, "
-                      "changed ones replaced, bad ones recorded in ingest_errors while the rest go on.")
+INGEST_DESCRIPTION = ("Ingest every take of the dataset folder SOURCE (--dataset: its layout; BEAT's is "
+                      "<SOURCE>/<speaker>/<take>.{bvh,wav,TextGrid,txt,csv}) as a Prefect flow: one task per take, "
+                      "each committed atomically; unchanged takes are skipped, changed ones replaced, bad ones "
+                      "recorded in ingest_errors while the rest go on. One warehouse holds one dataset.")
+DATASETS = ("beat", "beat2", "genea2023", "zeggs")  # pipeline.datasets.RECIPE_MODULES, without importing them
+SPLIT_RULES = ("beat", "qpgesture", "csv", "folders", "style")
 SCHEDULE_DESCRIPTION = ("Register a Prefect deployment of the ingest flow on a cron schedule and serve it from this "
                         "process. Start `prefect server start` first and set PREFECT_API_URL (README, 'Scheduled "
                         "ingest').")
@@ -39,17 +42,40 @@ def check_ingest_options(args: argparse.Namespace):
     return open_warehouse(args)
 
 
-def _add_ingest(sub) -> None:
-    p = sub.add_parser("ingest", help="ingest a BEAT folder into the warehouse", description=INGEST_DESCRIPTION)
-    p.add_argument("source", type=Path, help="BEAT root folder")
-    add_ingest_options(p)
-    p.add_argument("--speakers", type=speakers, help="only these speaker ids, e.g. 2,10")
-    p.add_argument("--split-rule", choices=["beat", "qpgesture"], default="beat",
-                   help="beat: BEAT's official split, as time ranges (default); qpgesture: QPGesture's "
-                        "name rule (81_86 excluded, 103 test, 111 val, else train)")
+def add_dataset_options(p: argparse.ArgumentParser) -> None:
+    """--dataset, --split-rule, --overlap, --smplx-model and --rotation-convention, as ingest and schedule take them."""
+    p.add_argument("--dataset", choices=DATASETS, default="beat",
+                   help="the folder's layout: beat (BEAT v0.2.1, default), beat2 (beat_english_v2.0.0, SMPL-X), "
+                        "genea2023 (Talking With Hands), zeggs (README: Datasets)")
+    p.add_argument("--split-rule", choices=SPLIT_RULES, default=None,
+                   help="default: the dataset's own. BEAT: beat (official tables, as time ranges) or qpgesture "
+                        "(QPGesture's name rule: 81_86 excluded, 103 test, 111 val); BEAT2: csv; GENEA 2023: "
+                        "folders; ZEGGS: style (per style the last take test, the one before val)")
+    p.add_argument("--overlap", choices=["trim", "pad", "refuse"], default="trim",
+                   help="when audio and motion lengths differ: trim both (and the words) to the span both cover "
+                        "(default); pad the shorter (last pose held, silence); refuse takes that differ by more "
+                        "than 1 s (trimming the rest). `gesturedb report alignment` shows every take's lengths")
+    p.add_argument("--smplx-model", type=Path, metavar="NPZ",
+                   help="beat2: the SMPL-X model file (licensed, never shipped) that gives the skeleton its bone "
+                        "lengths; without it rotations are stored and positions (metrics, previews) are unavailable")
     p.add_argument("--rotation-convention", choices=["physical", "qpgesture"], default="physical",
                    help="physical: each joint's Euler channels in file order (default); qpgesture: scipy 'ZXY' "
                         "on BEAT's XYZ triples, as QPGesture's released code did (for its checkpoints)")
+
+
+def dataset_kwargs(args: argparse.Namespace) -> dict:
+    """The flow parameters of the dataset options."""
+    return {"dataset": args.dataset, "split_rule": args.split_rule, "overlap": args.overlap,
+            "smplx_model": str(args.smplx_model) if args.smplx_model else None,
+            "rotation_convention": args.rotation_convention}
+
+
+def _add_ingest(sub) -> None:
+    p = sub.add_parser("ingest", help="ingest a dataset folder into the warehouse", description=INGEST_DESCRIPTION)
+    p.add_argument("source", type=Path, help="dataset root folder")
+    add_ingest_options(p)
+    p.add_argument("--speakers", type=speakers, help="only these speaker ids, e.g. 2,10")
+    add_dataset_options(p)
     p.add_argument("--retry-failed", action="store_true",
                    help="also retry takes that failed before with the same sources")
     p.set_defaults(run=run)
@@ -66,8 +92,7 @@ def _add_schedule(sub) -> None:
                    help="after each ingest that changed something, run `maintain` keeping DAYS of snapshots")
     p.add_argument("--name", help="deployment name (default: ingest-<source path>)")
     p.add_argument("--speakers", type=speakers, help="only these speaker ids")
-    p.add_argument("--split-rule", choices=["beat", "qpgesture"], default="beat")
-    p.add_argument("--rotation-convention", choices=["physical", "qpgesture"], default="physical")
+    add_dataset_options(p)
     p.set_defaults(run=run_schedule)
 
 
@@ -87,8 +112,7 @@ def run(args: argparse.Namespace) -> int:
     from flows.ingest import run_ingest
 
     summary = run_ingest(args.source, args.warehouse, workers=args.workers, runner=args.runner, speakers=args.speakers,
-                         split_rule=args.split_rule, rotation_convention=args.rotation_convention,
-                         retry_failed=args.retry_failed, quiet=args.quiet)
+                         retry_failed=args.retry_failed, quiet=args.quiet, **dataset_kwargs(args))
     return 1 if summary.count("failed") else 0
 
 
@@ -110,6 +134,5 @@ def run_schedule(args: argparse.Namespace) -> int:
     from flows.schedule import serve_ingest
 
     serve_ingest(str(args.source.resolve()), str(args.warehouse.resolve()), args.cron, args.name,
-                 speakers=args.speakers, split_rule=args.split_rule, rotation_convention=args.rotation_convention,
-                 maintain_keep_days=args.maintain_keep_days)
+                 speakers=args.speakers, maintain_keep_days=args.maintain_keep_days, **dataset_kwargs(args))
     return 0

@@ -6,8 +6,8 @@ import argparse
 from gesturedb.cli.common import add_warehouse_option, at_least, existing_warehouse, print_result
 
 DESCRIPTION = ("Run one SQL statement on the warehouse (read-only; WAREHOUSE/catalog.sqlite). Views: takes, splits, skeletons, "
-               "poses, audio, words, annotations, ingest_errors, split_minutes, speaker_minutes, error_summary, "
-               "open_errors.")
+               "poses, joint_maps, audio, words, annotations, ingest_errors, split_minutes, speaker_minutes, alignment, "
+               "error_summary, open_errors.")
 
 
 def add_parser(subparsers, command: str | None = None) -> None:

@@ -113,7 +113,7 @@ def code_pose_positions(wh, encoder_id: str, code: int, speaker_id: int):
 
     from pipeline.encoders.gesture_vqvae import signatures_as_features
     from pipeline.motion.kinematics import end_site_positions, forward_kinematics
-    from pipeline.motion.upper_body import UPPER_BODY_JOINTS, rotmat_to_motion
+    from pipeline.motion.upper_body import rotmat_to_motion
     from warehouse.catalog import query
     from warehouse.features import speaker_skeleton
     from warehouse.models import load_encoder
@@ -125,10 +125,10 @@ def code_pose_positions(wh, encoder_id: str, code: int, speaker_id: int):
     model = load_encoder(wh, "gesture", encoder_id).model
     signature = signatures_as_features(model, np.asarray(sig.column(0)[0].as_py(), np.float32)[None])
     skel = speaker_skeleton(wh, speaker_id)
-    motion = rotmat_to_motion(signature, skel.names, skel.channels, skel.reference_row)
+    motion = rotmat_to_motion(signature, skel.names, skel.channels, skel.reference_row, joint_map=skel.joint_map)
     pos, rot = forward_kinematics(skel.parents, skel.offsets, skel.channels, motion, return_rotations=True)
     ends = end_site_positions(skel.end_site_parents, skel.end_site_offsets, pos, rot)
     points = np.concatenate([pos[0], ends[0]])
     parents = np.concatenate([skel.parents, skel.end_site_parents]).astype(int)
-    highlight = {skel.names.index(j) for j in UPPER_BODY_JOINTS}
+    highlight = {skel.names.index(j) for j in skel.joint_map.source_joints}
     return points, parents, highlight

@@ -1,9 +1,8 @@
 """BEAT's official train/val/test split rule and QPGesture's name rule, as time ranges of a take."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from pipeline.beat.names import TakeName
+from pipeline.datasets.take import SplitRange
 
 FOUR_HOUR_SPEAKERS = frozenset({1, 2, 3, 4, 6, 7, 8, 9, 11, 21})
 SPLIT_RULES = ("beat", "qpgesture")
@@ -13,15 +12,6 @@ SPLITS = ("train", "val", "test", "excluded")
 _FIRST_OF_EMOTION = frozenset({65, 73, 81, 87, 95, 103, 111})
 _LAST_OF_EMOTION = frozenset({72, 80, 86, 94, 102, 110, 118})
 _HALF_CUT_S = {False: 30.0, True: 300.0}  # keyed by is_conversation
-
-
-@dataclass(frozen=True)
-class SplitRange:
-    """One time range of a take assigned to a split."""
-
-    split: str
-    start_s: float
-    end_s: float
 
 
 def take_splits(name: TakeName, duration_s: float, rule: str = "beat") -> list[SplitRange]:

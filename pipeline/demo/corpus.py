@@ -28,8 +28,18 @@ from pipeline.contract import SAMPLE_RATE
 from pipeline.formats.bvh import Bvh, write_bvh
 from pipeline.formats.textgrid import IntervalTier, TextGrid, write_textgrid
 
-__all__ = ["DemoTake", "DEMO_TAKES", "SynthTake", "Intervals", "synthesize_take", "write_take",
-           "write_demo_corpus", "speaker_name", "SAMPLE_RATE", "BEAT_FPS"]
+__all__ = [
+    "BEAT_FPS",
+    "DEMO_TAKES",
+    "SAMPLE_RATE",
+    "DemoTake",
+    "Intervals",
+    "SynthTake",
+    "speaker_name",
+    "synthesize_take",
+    "write_demo_corpus",
+    "write_take",
+]
 
 
 @dataclass(frozen=True)
@@ -98,31 +108,12 @@ class SynthTake:
 # ---------------------------------------------------------------- vocabulary
 
 # Unstressed function words come first; they are also the most frequent.
-_FUNCTION = ("the a and to of i you it that in is we was for this they on with but so be have "
-             "not at as or if my what are just can do all there would me your").split()
-_ONE = ("think know time good make way thing day year work life world home school house hand mind "
-        "part place case point fact word game book friend talk help start show feel try call keep "
-        "find give tell ask need want come look use put mean seem leave turn move play run live "
-        "bring hold stand hear read learn change grow write sit lose pay meet lead set speak spend "
-        "love wait serve send build stay fall cut reach raise pass sell last buy big small long "
-        "great right old young high best sure real hard free full clear strong whole dark cold warm "
-        "fast slow light deep car street room door night week month group name side kind head face "
-        "eye voice rule law team job land food air sea sky town ground plan health sound age "
-        "heart war art truth price trip club dream smile walk").split()
-_TWO_FIRST = ("people really little very always money problem into only other over after even "
-              "also something nothing never maybe student teacher question answer music story "
-              "water morning evening language children city number system program power doctor "
-              "market moment person reason office parent letter paper picture river table window "
-              "garden coffee dinner travel happen follow finish open wonder listen promise simple "
-              "easy happy busy funny pretty heavy early later every english many any often movie "
-              "subject pattern weekend country brother sister mother father special public "
-              "business future husband lucky").split()
-_TWO_SECOND = "about again because before between around against until begin enjoy believe today".split()
-_THREE_FIRST = ("family already history beautiful animal possible usually everything somebody "
-                "several energy library exercise holiday character natural popular personal "
-                "similar difficult wonderful educate interest government restaurant").split()
-_THREE_SECOND = ("another important remember tomorrow example position decision director "
-                 "computer together consider continue develop").split()
+_FUNCTION = ["the", "a", "and", "to", "of", "i", "you", "it", "that", "in", "is", "we", "was", "for", "this", "they", "on", "with", "but", "so", "be", "have", "not", "at", "as", "or", "if", "my", "what", "are", "just", "can", "do", "all", "there", "would", "me", "your"]
+_ONE = ["think", "know", "time", "good", "make", "way", "thing", "day", "year", "work", "life", "world", "home", "school", "house", "hand", "mind", "part", "place", "case", "point", "fact", "word", "game", "book", "friend", "talk", "help", "start", "show", "feel", "try", "call", "keep", "find", "give", "tell", "ask", "need", "want", "come", "look", "use", "put", "mean", "seem", "leave", "turn", "move", "play", "run", "live", "bring", "hold", "stand", "hear", "read", "learn", "change", "grow", "write", "sit", "lose", "pay", "meet", "lead", "set", "speak", "spend", "love", "wait", "serve", "send", "build", "stay", "fall", "cut", "reach", "raise", "pass", "sell", "last", "buy", "big", "small", "long", "great", "right", "old", "young", "high", "best", "sure", "real", "hard", "free", "full", "clear", "strong", "whole", "dark", "cold", "warm", "fast", "slow", "light", "deep", "car", "street", "room", "door", "night", "week", "month", "group", "name", "side", "kind", "head", "face", "eye", "voice", "rule", "law", "team", "job", "land", "food", "air", "sea", "sky", "town", "ground", "plan", "health", "sound", "age", "heart", "war", "art", "truth", "price", "trip", "club", "dream", "smile", "walk"]
+_TWO_FIRST = ["people", "really", "little", "very", "always", "money", "problem", "into", "only", "other", "over", "after", "even", "also", "something", "nothing", "never", "maybe", "student", "teacher", "question", "answer", "music", "story", "water", "morning", "evening", "language", "children", "city", "number", "system", "program", "power", "doctor", "market", "moment", "person", "reason", "office", "parent", "letter", "paper", "picture", "river", "table", "window", "garden", "coffee", "dinner", "travel", "happen", "follow", "finish", "open", "wonder", "listen", "promise", "simple", "easy", "happy", "busy", "funny", "pretty", "heavy", "early", "later", "every", "english", "many", "any", "often", "movie", "subject", "pattern", "weekend", "country", "brother", "sister", "mother", "father", "special", "public", "business", "future", "husband", "lucky"]
+_TWO_SECOND = ["about", "again", "because", "before", "between", "around", "against", "until", "begin", "enjoy", "believe", "today"]
+_THREE_FIRST = ["family", "already", "history", "beautiful", "animal", "possible", "usually", "everything", "somebody", "several", "energy", "library", "exercise", "holiday", "character", "natural", "popular", "personal", "similar", "difficult", "wonderful", "educate", "interest", "government", "restaurant"]
+_THREE_SECOND = ["another", "important", "remember", "tomorrow", "example", "position", "decision", "director", "computer", "together", "consider", "continue", "develop"]
 
 
 class _Word(NamedTuple):

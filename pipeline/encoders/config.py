@@ -1,8 +1,9 @@
 """One way to store and restore an encoder's settings: plain dicts out, strict dataclasses back in."""
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import MISSING, fields
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar
 
 
 def _plain(value: Any) -> Any:

@@ -45,6 +45,7 @@ from pipeline.encoders.registry import (
 )
 from pipeline.evaluation.fgd import sequence_windows, window_starts
 from pipeline.evaluation.positions import upper_body_chain, upper_body_positions
+from pipeline.motion.joint_maps import BEAT
 
 LATENT = 32  # PoseEncoderConv's feature width, fixed by GENEA
 POSITION_DIM = 3 * (UPPER_BODY_JOINT_COUNT - 1)  # 14 joints relative to Spine
@@ -243,6 +244,11 @@ def trained_from_checkpoint(state: dict) -> TrainedFGD:
 
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
+    width = int(np.asarray(data.clips[0]).shape[-1]) if data.clips else BEAT.pose_dim
+    if width != BEAT.pose_dim:  # its positions are BEAT's reference speaker's 15 joints
+        raise ValueError(f"the FGD autoencoder is defined on BEAT's 15-joint skeleton (GENEA's EmbeddingNet on "
+                         f"the reference speaker's positions); these poses are {width} values wide "
+                         f"(another dataset's joint map), so FGD is not available for them")
     return fit_trained_model(FGDConfig, train_fgd, state_for_checkpoint, data, request)
 
 

@@ -21,9 +21,9 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -457,8 +457,8 @@ def _final_metrics(trained: TrainedVQVAE, frames: torch.Tensor, starts: np.ndarr
         "codes_used": int((counts > 0).sum()),
         "codebook_usage": float((counts > 0).mean()),
         "perplexity": float(np.exp(-(nz * np.log(nz)).sum())),
-        "n_windows": int(len(starts)),
-        "n_codes_encoded": int(len(codes)),
+        "n_windows": len(starts),
+        "n_codes_encoded": len(codes),
     }
 
 

@@ -538,7 +538,20 @@ PHASE_PAE = register(EncoderKind(
 
 
 __all__ = [
-    "PAEConfig", "PhaseFeatures", "TrainedPAE", "PeriodicAutoencoder", "fit_normalizer", "velocity",
-    "take_velocity", "same_conv1d", "sliding_first_conv", "fft_parameters", "window_times", "train_pae",
-    "encode_phase", "encode_phase_naive", "state_for_checkpoint", "trained_from_checkpoint",
+    "PAEConfig",
+    "PeriodicAutoencoder",
+    "PhaseFeatures",
+    "TrainedPAE",
+    "encode_phase",
+    "encode_phase_naive",
+    "fft_parameters",
+    "fit_normalizer",
+    "same_conv1d",
+    "sliding_first_conv",
+    "state_for_checkpoint",
+    "take_velocity",
+    "train_pae",
+    "trained_from_checkpoint",
+    "velocity",
+    "window_times",
 ]

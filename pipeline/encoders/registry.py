@@ -269,6 +269,10 @@ def fit_trained_model(config_type: Any, train: Callable, to_state: Callable, dat
     import time
 
     config = profile_config(config_type, request)
+    if hasattr(config, "feature_dim") and data.clips:  # poses are as wide as the dataset's joint map
+        from dataclasses import replace
+
+        config = replace(config, feature_dim=int(np.asarray(data.clips[0]).shape[-1]))
     t0 = time.perf_counter()
     trained = train(data.clips, config)
     seconds = time.perf_counter() - t0

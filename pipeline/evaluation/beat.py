@@ -149,6 +149,7 @@ class BeatProtocol(ProtocolBase):
     speed_threshold: float = SPEED_THRESHOLD
     onset_hop: int = 512  # EMAGE's hop_length
     joints: tuple[str, ...] = POSITION_JOINTS  # EMAGE's upper_body: spine to wrists
+    available: tuple[str, ...] = POSITION_JOINTS  # the joints the positions hold, in order (for_positions)
     speed_normaliser: str = "database split mean speed per joint"
     srgr_threshold_cm: float = 10.0
     srgr_scale: float = SRGR_SCALE
@@ -157,7 +158,7 @@ class BeatProtocol(ProtocolBase):
         """Trimmed-length-weighted mean over sequences of the joints' mean beat-align score."""
         if not ref.audio or ref.mean_speed is None:
             return float("nan")
-        idx = joint_indices(self.joints)
+        idx = joint_indices(self.joints, self.available)
         trim = round(self.trim_s * self.fps)
         onsets = ref.cached(("beat_onsets", self.sample_rate, self.onset_hop, self.trim_s), lambda: [
             onset_times(a, self.sample_rate, self.onset_hop, self.trim_s) for a in ref.audio])
@@ -175,14 +176,14 @@ class BeatProtocol(ProtocolBase):
         """Frame-weighted mean over sequences of SRGR against the ground truth; NaN without semantic scores."""
         if not ref.semantic:
             return float("nan")
-        idx = joint_indices(self.joints)
+        idx = joint_indices(self.joints, self.available)
         rates = [srgr_rate(np.asarray(g)[:, idx], np.asarray(t)[:, idx], w, self.srgr_threshold_cm, self.srgr_scale)
                  for g, t, w in zip(seqs.positions, ref.truth.positions, ref.semantic)]
         return weighted_mean(rates, [min(len(g), len(t)) for g, t in zip(seqs.positions, ref.truth.positions)])
 
     def score(self, seqs: Sequences, ref: Reference) -> dict[str, float | MeanStd]:
         """Every metric of this protocol for one method's sequences against the speaker's reference."""
-        idx = joint_indices(self.joints)
+        idx = joint_indices(self.joints, self.available)
         return {"beat_align": self.beat_align(seqs, ref),
                 "l1div": l1_divergence([np.asarray(p)[:, idx] for p in seqs.positions]),
                 "srgr": self.srgr(seqs, ref)}

@@ -103,6 +103,17 @@ class ProtocolBase:
             out[f.name] = list(value) if isinstance(value, tuple) else value
         return out
 
+    def for_positions(self, available: tuple[str, ...]) -> Any:
+        """This protocol on positions holding `available` joints: the joints it names that a dataset lacks
+        (SMPL-X has no Spine3 or Neck1, Talking With Hands no Neck1) are left out, and the rest found in them."""
+        from dataclasses import replace
+
+        changes: dict[str, Any] = {"available": tuple(available)}
+        for f in fields(self):  # type: ignore[arg-type]
+            if f.name in ("joints", "hist_joints"):
+                changes[f.name] = tuple(j for j in getattr(self, f.name) if j in available)
+        return replace(self, **changes)  # type: ignore[type-var]
+
     def describe(self) -> str:
         """One line naming the protocol, its source and every parameter."""
         body = ", ".join(f"{k} {v}" for k, v in self.params().items() if k not in ("protocol", "source"))

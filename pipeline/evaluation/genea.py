@@ -214,6 +214,7 @@ class GeneaProtocol(ProtocolBase):
     fps: float = FPS  # frame rate of the positions
     derivative_fps: float = FPS  # what frame differences are multiplied by: the data's own rate here
     joints: tuple[str, ...] = POSITION_JOINTS  # joints of jerk, acceleration and CCA
+    available: tuple[str, ...] = POSITION_JOINTS  # the joints the positions hold, in order (for_positions)
     hist_joints: tuple[str, ...] = WRISTS  # the histograms hellinger_distance.py compares
     hist_bin_width: float = 1.0  # cm/s, calc_histogram.py's default -w 1
     hist_max_speed: float = 49.0  # cm/s: bins np.arange(0, 49 + w, w)
@@ -224,13 +225,13 @@ class GeneaProtocol(ProtocolBase):
     fgd_stride: int = 0  # stride of the FGD windows; 0: half the autoencoder's window (make_tensor)
 
     def _joints(self, sequences: Sequence[np.ndarray], joints: Sequence[str]) -> list[np.ndarray]:
-        idx = joint_indices(joints)
+        idx = joint_indices(joints, self.available)
         return [np.asarray(p)[:, idx] for p in sequences]
 
     def histogram(self, sequences: Sequence[np.ndarray]) -> np.ndarray:
         """The speed histogram of the chosen joints over all sequences, as the Hellinger distance sees it."""
         counts = joint_speed_counts(sequences, self.derivative_fps, bin_edges(self.hist_bin_width, self.hist_max_speed))
-        return selected_histogram(counts, joint_indices(self.hist_joints), self.hist_normalisation)
+        return selected_histogram(counts, joint_indices(self.hist_joints, self.available), self.hist_normalisation)
 
     def kinematics(self, seqs: Sequences, ref: Reference) -> dict[str, float | MeanStd]:
         """Jerk, acceleration, CCA and the Hellinger distance (the part the Repr variant shares)."""

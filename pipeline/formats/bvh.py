@@ -326,7 +326,7 @@ def _fast_parse(data: bytes, start: int, end: int, n_channels: int) -> np.ndarra
     """
     try:
         import pyarrow as pa
-        import pyarrow.csv  # noqa: F401  (used by _read_space_separated; checked here for the fallback)
+        import pyarrow.csv
     except ImportError:  # pyarrow is a project dependency, but the numpy path still works without it
         return None
     if data.find(b"\t", start, end) >= 0:

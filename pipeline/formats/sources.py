@@ -1,4 +1,4 @@
-"""Find BEAT takes in a source folder and fingerprint their files."""
+"""A take's source files by role, BEAT's folder layout, and file fingerprints."""
 from __future__ import annotations
 
 import hashlib
@@ -18,6 +18,8 @@ class TakeSource:
     take_id: str
     speaker_dir: str
     files: dict[str, Path | None] = field(hash=False)
+    # what a recipe's layout says of the take beyond its files (speaker from metadata, split folder, style)
+    meta: dict[str, object] = field(default_factory=dict, hash=False, compare=False)
 
     def path(self, role: str) -> Path | None:
         """The file of one role (bvh, wav, textgrid, semantic, emotion), or None."""
@@ -25,7 +27,9 @@ class TakeSource:
 
     @property
     def speaker_id(self) -> int:
-        """The speaker of the take: from its name, else its folder's name, else 0 (a name error is recorded)."""
+        """The speaker of the take: the recipe's, else from its BEAT name, else its folder's name, else 0."""
+        if isinstance(self.meta.get("speaker_id"), int):
+            return int(self.meta["speaker_id"])
         from_name = speaker_id_of(self.take_id)
         if from_name is not None:
             return from_name

@@ -1,19 +1,15 @@
-"""Upper-body rotation-matrix features (15 joints x 3x3 = 135 floats per frame) and their inverse."""
+"""Upper-body rotation-matrix features (a joint map's joints x 3x3 floats per frame; BEAT's 15: 135) and back."""
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.contract import POSE_DIM
 from pipeline.errors import BvhError
+from pipeline.motion.joint_maps import BEAT, UPPER_BODY_JOINTS, JointMap
 from pipeline.motion.kinematics import JointColumns, joint_columns
 from pipeline.motion.rotations import euler_to_matrix, matrix_to_euler, nearest_rotation
 
-UPPER_BODY_JOINTS = (
-    "Spine", "Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head",
-    "RightShoulder", "RightArm", "RightForeArm", "RightHand",
-    "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
-)
+__all__ = ["UPPER_BODY_JOINTS", "rotmat_to_motion", "upper_body_columns", "upper_body_rotmat"]
 CONVENTIONS = ("physical", "qpgesture")
 # QPGesture's released code fed each joint's triple, in file (channel) order, to scipy as intrinsic ZXY.
 _QPGESTURE_SEQ = "ZXY"
@@ -25,16 +21,16 @@ def _check_convention(convention: str) -> None:
 
 
 def upper_body_columns(
-    names: list[str], channels: list[tuple[str, ...]], source: str | None = None
+    names: list[str], channels: list[tuple[str, ...]], source: str | None = None, joint_map: JointMap = BEAT
 ) -> list[JointColumns]:
-    """Rotation columns of the 15 upper-body joints in UPPER_BODY_JOINTS order.
+    """Rotation columns of a joint map's upper-body joints (BEAT's 15 by default), in its order.
 
     A missing joint or one without exactly 3 distinct rotation axes raises BvhError when
     `source` names a file, ValueError otherwise.
     """
     cols = joint_columns(channels)
     out = []
-    for name in UPPER_BODY_JOINTS:
+    for name in joint_map.source_joints:
         if name not in names:
             msg = f"upper-body joint {name!r} is missing from the skeleton"
             raise BvhError(source, msg) if source else ValueError(msg)
@@ -53,8 +49,9 @@ def upper_body_rotmat(
     motion: np.ndarray,
     convention: str = "physical",
     source: str | None = None,
+    joint_map: JointMap = BEAT,
 ) -> np.ndarray:
-    """(F, 135) float32: per frame, 15 joints x row-major 3x3 local rotation matrices.
+    """(F, 9 J) float32: per frame, the joint map's J joints x row-major 3x3 local rotation matrices (BEAT: 135).
 
     "physical": each joint's triple read in its own channel order (the BVH meaning).
     "qpgesture": scipy Rotation.from_euler('ZXY', triple in channel order, degrees=True),
@@ -64,16 +61,16 @@ def upper_body_rotmat(
     motion = np.asarray(motion, dtype=np.float64)
     if motion.ndim == 1:
         motion = motion[None]
-    cols = upper_body_columns(names, channels, source)
+    cols = upper_body_columns(names, channels, source, joint_map)
     n_frames = motion.shape[0]
     out = np.empty((n_frames, len(cols), 3, 3))
-    for k, jc in enumerate(cols):  # loop over the 15 joints, vectorized over frames
+    for k, jc in enumerate(cols):  # loop over the joints, vectorized over frames
         triple = motion[:, list(jc.rotation_columns)]
         if convention == "physical":
             out[:, k] = euler_to_matrix(triple, jc.rotation_order)
         else:
             out[:, k] = Rotation.from_euler(_QPGESTURE_SEQ, triple, degrees=True).as_matrix()
-    return out.reshape(n_frames, POSE_DIM).astype(np.float32)
+    return out.reshape(n_frames, joint_map.pose_dim).astype(np.float32)
 
 
 def rotmat_to_motion(
@@ -82,10 +79,11 @@ def rotmat_to_motion(
     channels: list[tuple[str, ...]],
     reference_row: np.ndarray,
     convention: str = "physical",
+    joint_map: JointMap = BEAT,
 ) -> np.ndarray:
-    """Inverse of upper_body_rotmat: (F, 135) matrices -> (F, C) float32 motion.
+    """Inverse of upper_body_rotmat: (F, 9 J) matrices -> (F, C) float32 motion.
 
-    Every channel keeps its reference_row value except the 15 joints' rotation channels, which
+    Every channel keeps its reference_row value except the mapped joints' rotation channels, which
     get Euler angles in each joint's own channel order (inverting `convention`). Matrices are
     first projected to the nearest rotation, since decoder output is not exactly orthonormal.
     """
@@ -93,17 +91,18 @@ def rotmat_to_motion(
     rot = np.asarray(rotmat_135, dtype=np.float64)
     if rot.ndim == 1:
         rot = rot[None]
-    if rot.shape[-1] != POSE_DIM:
-        raise ValueError(f"expected (F, {POSE_DIM}) rotation features, got shape {rot.shape}")
+    if rot.shape[-1] != joint_map.pose_dim:
+        raise ValueError(f"expected (F, {joint_map.pose_dim}) rotation features of joint map {joint_map.name}, "
+                         f"got shape {rot.shape}")
     ref = np.asarray(reference_row, dtype=np.float64).reshape(-1)
     n_cols = sum(len(c) for c in channels)
     if ref.size != n_cols:
         raise ValueError(f"reference_row has {ref.size} values but channels sum to {n_cols}")
-    cols = upper_body_columns(names, channels)
+    cols = upper_body_columns(names, channels, joint_map=joint_map)
     n_frames = rot.shape[0]
     mats = nearest_rotation(rot.reshape(n_frames, len(cols), 3, 3))
     out = np.repeat(ref[None], n_frames, axis=0)
-    for k, jc in enumerate(cols):  # loop over the 15 joints
+    for k, jc in enumerate(cols):  # loop over the joints
         if convention == "physical":
             triple = matrix_to_euler(mats[:, k], jc.rotation_order)
         else:

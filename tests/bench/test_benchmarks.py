@@ -35,16 +35,20 @@ def _run(bench: str, shared: Path, tmp_path: Path) -> tuple[dict, str]:
 
 def test_the_benchmarks_are_the_ones_listed_here():
     # A new bench must support --quick too: this list makes adding one without it a visible decision.
-    assert BENCHES == ["encoders.py", "ingest.py", "parse_bvh.py", "scale.py", "search.py"]
+    assert BENCHES == ["encoders.py", "ingest.py", "parse_bvh.py", "preview.py", "scale.py", "search.py",
+                       "torch_dataset.py"]
 
 
-# scale.py synthesises every take and reads nothing from ../shared: one run (without it) covers it
-READS_SHARED = [b for b in BENCHES if b != "scale.py"]
+# scale.py and torch_dataset.py synthesise every take and read nothing from ../shared: one run (without it) covers each
+READS_SHARED = [b for b in BENCHES if b not in ("scale.py", "torch_dataset.py")]
 
 
 @pytest.mark.parametrize("bench", READS_SHARED)
 def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path):
     summary, out = _run(bench, shared_dir, tmp_path)
+    if bench == "preview.py":  # the real-skeleton BVH, drawn by both drawers (frames of 120 px: 3 px lines)
+        assert summary["motion"] == "shared" and summary["frames"] == 120
+        assert summary["ours_px_frame0"] > 100 and summary["matplotlib_px_frame0"] > 100
     if bench == "parse_bvh.py":
         assert "skeleton: " + str(shared_dir / "fixtures/beat/synthetic") in out
         assert summary["frames"] == 120
@@ -59,9 +63,14 @@ def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path):
 def test_bench_runs_tiny_without_shared(bench, tmp_path):
     missing = tmp_path / "no-shared-here"
     summary, out = _run(bench, missing, tmp_path)
+    if bench == "preview.py":  # the demo corpus's motion stands in for the shared fixture
+        assert summary["motion"] == "demo" and summary["frames"] == 120
     if bench == "parse_bvh.py":  # the packaged BEAT skeleton stands in for the shared fixture
         assert "skeleton: pipeline.beat.skeleton.beat_skeleton(2) (no shared fixture)" in out
         assert summary["frames"] == 120
+    if bench == "torch_dataset.py":  # every case, the peer and both datasets with 0 and 2 workers, saw every window
+        assert len(summary["cases"]) == 5 and summary["windows"] > 0
+        assert {case["windows"] for case in summary["cases"].values()} == {summary["windows"]}
     if bench == "encoders.py":  # the demo corpus part runs anyway; the BEAT part says why it is skipped
         assert "demo_w2v_over_mfcc_both_excess_bits" in summary and "beat_w2v_g0_used" not in summary
         assert "units vs phones, beat: skipped, no BEAT fixtures" in out

@@ -211,15 +211,19 @@ def test_real_beat_audio_and_textgrids_with_the_beat_layout_bvh(shared_file, tmp
         (src / f"{take}.bvh").symlink_to(bvh)
         (src / f"{take}.wav").symlink_to(shared_file(f"fixtures/beat/{wav}"))
         (src / f"{take}.TextGrid").symlink_to(shared_file(f"fixtures/beat/{take}.TextGrid"))
-    summary = run_ingest(tmp_path / "src", tmp_path / "wh", workers=2, quiet=True)
+    # overlap pad: the 2 s of motion are held to the minute of speech, so every word of the TextGrid stays
+    summary = run_ingest(tmp_path / "src", tmp_path / "wh", workers=2, quiet=True, overlap="pad")
     assert summary.count("ok") == 3, summary.line
     wh = Warehouse(tmp_path / "wh")
     rows = {r["take_id"]: r for r in query(wh, "SELECT * FROM takes JOIN audio USING (take_id)").to_pylist()}
     assert rows["2_scott_0_2_2"]["source_subtype"] == "PCM_16" and rows["2_scott_0_2_2"]["n_samples"] == 992000
     assert rows["2_scott_0_1_1"]["source_subtype"] == "FLOAT" and rows["2_scott_0_1_1"]["n_samples"] == 1025558
     assert rows["2_scott_0_3_3"]["source_subtype"] == "PCM_24" and rows["2_scott_0_3_3"]["n_samples"] == 1088000
-    for r in rows.values():  # 2 s of synthetic motion against a minute of real speech
-        assert (r["source_frames"], r["n_frames"], r["audio_mismatch"]) == (240, 120, True)
+    audio_frames = {"2_scott_0_2_2": 992000 * 60 // 16000, "2_scott_0_1_1": 1025558 * 60 // 16000,
+                    "2_scott_0_3_3": 1088000 * 60 // 16000}
+    for take_id, r in rows.items():  # 2 s of synthetic motion against a minute of real speech
+        assert (r["source_frames"], r["n_frames"], r["audio_mismatch"]) == (240, audio_frames[take_id], True)
+        assert (r["overlap"], r["motion_s"]) == ("pad", pytest.approx(2.0, abs=1e-4))
     words = {r["take_id"]: r["n"] for r in query(wh, "SELECT take_id, count(*) AS n FROM words GROUP BY 1").to_pylist()}
     assert words == {"2_scott_0_1_1": 220 - 21, "2_scott_0_2_2": 223 - 22, "2_scott_0_3_3": 213 - 26}
     stages = {(r["take_id"], r["stage"]) for r in

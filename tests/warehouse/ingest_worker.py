@@ -16,7 +16,7 @@ ROUNDS = 20
 
 def main(warehouse: str, start: int, roots: list[str]) -> None:
     from flows.ingest import ingest_take
-    from pipeline.beat.take import IngestOptions
+    from pipeline.datasets.take import IngestOptions
     from pipeline.formats.sources import discover_takes
     from warehouse.store import Warehouse
 
@@ -25,7 +25,7 @@ def main(warehouse: str, start: int, roots: list[str]) -> None:
         takes = corpora[r % len(corpora)]
         k = start % len(takes)
         for source in takes[k:] + takes[:k]:
-            outcome = ingest_take.fn(source, Warehouse(warehouse), IngestOptions(), {}, {})
+            outcome = ingest_take.fn(source, Warehouse(warehouse), IngestOptions(), {}, {}, "beat")
             if outcome.status != "ok":
                 raise SystemExit(f"{source.take_id}: {outcome.status} {outcome.message}")
             print(f"committed {source.take_id} round {r}", flush=True)

@@ -94,11 +94,10 @@ def _torn_takes(wh) -> list[str]:
 
 
 def _contents(wh, table) -> list[dict]:
-    """A table's rows in a stable order, without timestamps (when a commit ran) and without what a skeleton
-    keeps of the take that stored it first (its name and reference frame: whichever take committed first, which
-    two workers leave to chance); skeletons only those a take uses."""
+    """A table's rows in a stable order, without timestamps (when a commit ran); skeletons only those a take
+    uses."""
     spec = TABLES[table]
-    drop = {n for n, t, _ in spec.columns if pa.types.is_timestamp(t)} | {"source_take_id", "reference_values"}
+    drop = {n for n, t, _ in spec.columns if pa.types.is_timestamp(t)}
     cols = ", ".join(f'"{c}"' for c in [*spec.column_names, spec.partition] if c and c not in drop)
     where = " WHERE skeleton_id IN (SELECT skeleton_id FROM takes)" if table == "skeletons" else ""
     return query(wh, f'SELECT {cols} FROM "{table}"{where} ORDER BY ALL').to_pylist()
@@ -134,6 +133,32 @@ def test_commit_replaces_a_take_whole_and_adds_no_duplicates(tmp_path):
     assert _count(wh, f"SELECT count(*) FROM words AT (VERSION => {changed - 1}) WHERE take_id = '{SCOTT}'") == 5
     assert _count(wh, f"SELECT count(*) FROM annotations AT (VERSION => {first})") == 1
     assert _count(wh, f"SELECT count(*) FROM takes AT (VERSION => {first})") == 1
+
+
+def _skeleton_rows(skeleton_id, take_id, reference):
+    """A two-joint skeleton whose reference frame is `reference` (3 channels on each joint)."""
+    return _rows("skeletons", [{"skeleton_id": skeleton_id, "joint_index": j, "joint": name, "parent_index": j - 1,
+                                "offset": [0.0, float(j), 0.0], "channels": ["Zrotation", "Xrotation", "Yrotation"],
+                                "channel_start": 3 * j, "reference_values": reference[3 * j: 3 * j + 3],
+                                "frame_time": 1 / 120, "source_take_id": take_id}
+                               for j, name in enumerate(("Hips", "Spine"))])
+
+
+def test_a_skeletons_reference_frame_does_not_depend_on_ingest_order(tmp_path):
+    # Two takes share one hierarchy but would give different reference frames; whichever order they are
+    # committed in, the stored frame is the smallest take id's (2_scott_0_1_1 < 2_scott_0_2_2).
+    takes = {"2_scott_0_1_1": [1.0, 2.0, 3.0, 4.0, 5.0, 6.0], "2_scott_0_2_2": [9.0] * 6}
+    stored = []
+    for order in (sorted(takes), sorted(takes, reverse=True)):
+        wh = Warehouse(tmp_path / "-".join(order))
+        for take_id in order:
+            wh.commit_take(2, take_id, "c" + take_id[-1], _take_tables(take_id, "c" + take_id[-1], 1),
+                           ("sk1", _skeleton_rows("sk1", take_id, takes[take_id])))
+        stored.append(query(wh, "SELECT joint_index, reference_values, source_take_id FROM skeletons "
+                                "ORDER BY joint_index").to_pylist())
+    assert stored[0] == stored[1] == [
+        {"joint_index": 0, "reference_values": [1.0, 2.0, 3.0], "source_take_id": "2_scott_0_1_1"},
+        {"joint_index": 1, "reference_values": [4.0, 5.0, 6.0], "source_take_id": "2_scott_0_1_1"}]
 
 
 def test_a_commit_that_fails_midway_changes_nothing(tmp_path):

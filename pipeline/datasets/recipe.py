@@ -1,0 +1,41 @@
+"""What a dataset recipe states, and the registry of recipes (`gesturedb ingest --dataset NAME`)."""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from pipeline.datasets.take import IngestOptions, ProcessedTake
+from pipeline.formats.sources import TakeSource
+from pipeline.motion.joint_maps import JointMap
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """One dataset: its layout, joint map, frame rate, words source and split rules, and how to read a take."""
+
+    name: str
+    title: str
+    layout: str  # the folder layout `prepare` reads, for --help and the README
+    joint_map: JointMap
+    source_fps: str  # the motion's own rate (ingest resamples to the contract's 60 fps)
+    words: str  # where a take's words come from
+    split_rules: tuple[str, ...]  # the first is the default; each described in `splits`
+    splits: str
+    prepare: Callable[[Path, set[int] | None], list[TakeSource]]  # a dataset folder -> its takes, sorted
+    process: Callable[[TakeSource, IngestOptions], ProcessedTake]  # one take -> its arrays, or an InputError
+
+    def check_split_rule(self, rule: str) -> str:
+        """The rule if this dataset has it, else a ValueError listing the ones it has."""
+        if rule not in self.split_rules:
+            raise ValueError(f"dataset {self.name} has split rule(s) {', '.join(self.split_rules)}, not {rule!r}")
+        return rule
+
+
+RECIPES: dict[str, Recipe] = {}
+
+
+def register(recipe: Recipe) -> Recipe:
+    """Add a recipe to the registry (each module in pipeline/datasets registers its own at import)."""
+    RECIPES[recipe.name] = recipe
+    return recipe

@@ -1,0 +1,189 @@
+"""warehouse/windows.py: the window index over a split's ranges, and window reads checked against plain DuckDB
+queries of the same rows, load_poses, and soundfile's read of the source WAV."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from pipeline.contract import (
+    CODES_PER_WINDOW,
+    FPS,
+    FRAMES_PER_CODE,
+    FRAMES_PER_WINDOW,
+    PHASE_CHANNELS,
+    POSE_DIM,
+    SAMPLE_RATE,
+    TEXT_DIM,
+    WINDOW_SAMPLES,
+)
+from pipeline.formats.audio import load_audio
+from tests.conftest import ENCODED_TAKES
+from warehouse.search_db import choose_encoders
+from warehouse.windows import (
+    PHASE_PARAMS,
+    Vocabulary,
+    WindowReader,
+    build_index,
+    decode_range,
+    open_reader,
+    shard_segments,
+)
+
+ALL = ("poses", "audio", "words", "text", "codes", "phase")
+
+
+@pytest.fixture(scope="module")
+def lake(encoded_warehouse):
+    """The fixture warehouse, one read-only connection, and an index of its train split with every field."""
+    _, wh, _, _ = encoded_warehouse
+    con = open_reader(wh.location)
+    index = build_index(wh, "train", fields=ALL, con=con)
+    yield wh, con, index, WindowReader(index, con)
+    con.close()
+
+
+def _frames(take_id: str) -> int:
+    return int(next(t.duration_s for t in ENCODED_TAKES if t.take_id == take_id) * FPS)
+
+
+def test_window_count_is_the_hand_count_of_the_split_ranges(lake):
+    wh, con, index, _ = lake
+    # BEAT's rule puts speaker 2's takes 1-8 in test: train holds the 20 s, 20 s and 12 s takes, whole
+    train = sorted(t.take_id for t in ENCODED_TAKES if t.take_id != "2_scott_0_1_1")
+    assert [t.take_id for t in index.takes] == train
+    assert [_frames(t) for t in train] == [720, 1200, 1200]
+    assert len(index) == 3 + 5 + 5  # floor((frames - 240) / 240) + 1 per take
+    assert index.start[index.take == 1].tolist() == [0, 240, 480, 720, 960]
+    assert len(build_index(wh, "train", stride=120, con=con)) == 5 + 9 + 9
+    assert len(build_index(wh, "train", speakers=[10], con=con)) == 3
+    test = build_index(wh, "test", window=200, stride=64, con=con)  # the 9 s take: 540 frames
+    assert test.start.tolist() == [0, 64, 128, 192, 256, 320]  # 320 + 200 <= 540 < 384 + 200
+    assert index.snapshot == con.execute("SELECT max(snapshot_id) FROM ducklake_snapshots('lake')").fetchone()[0]
+
+
+def test_poses_equal_the_rows_of_a_plain_query(lake):
+    _, con, index, reader = lake
+    ids = np.array([0, 4, 7, 12])
+    got = reader.read(ids)["poses"]
+    assert got.shape == (4, FRAMES_PER_WINDOW, POSE_DIM) and got.dtype == np.float32
+    for row, i in zip(got, ids):
+        take, f0 = index.takes[index.take[i]].take_id, int(index.start[i])
+        rows = con.execute("SELECT rotmat FROM poses WHERE take_id = ? AND frame >= ? AND frame < ? ORDER BY frame",
+                           [take, f0, f0 + FRAMES_PER_WINDOW]).fetchall()
+        np.testing.assert_array_equal(row, np.array([r[0] for r in rows], np.float32))
+
+
+def test_derived_fields_equal_their_rows_of_the_default_encoders(lake):
+    wh, con, index, reader = lake
+    chosen = choose_encoders(wh)
+    assert index.encoders == {"codes": chosen.gesture.encoder_id, "phase": chosen.phase.encoder_id,
+                              "text": chosen.text.encoder_id}
+    i = 6
+    take, f0 = index.takes[index.take[i]].take_id, int(index.start[i])
+    got = reader.read([i])
+    j0 = f0 // FRAMES_PER_CODE
+    codes = con.execute("SELECT code FROM gesture_codes WHERE take_id = ? AND encoder_id = ? AND code_index >= ? "
+                        "AND code_index < ? ORDER BY code_index",
+                        [take, index.encoders["codes"], j0, j0 + CODES_PER_WINDOW]).fetchall()
+    assert got["codes"].dtype == np.int64
+    assert got["codes"][0].tolist() == [c[0] for c in codes]
+    text = con.execute("SELECT embedding FROM text_context WHERE take_id = ? AND encoder_id = ? AND code_index >= ? "
+                       "AND code_index < ? ORDER BY code_index",
+                       [take, index.encoders["text"], j0, j0 + CODES_PER_WINDOW]).fetchall()
+    assert got["text"].shape == (1, CODES_PER_WINDOW, TEXT_DIM)
+    np.testing.assert_array_equal(got["text"][0], np.array([r[0] for r in text], np.float32))
+    columns = ", ".join(f'"{p}"' for p in PHASE_PARAMS)
+    phase = con.execute(f"SELECT {columns} FROM phase "
+                        "WHERE take_id = ? AND encoder_id = ? AND frame >= ? AND frame < ? ORDER BY frame",
+                        [take, index.encoders["phase"], f0, f0 + FRAMES_PER_WINDOW]).fetchall()
+    assert got["phase"].shape == (1, FRAMES_PER_WINDOW, len(PHASE_PARAMS), PHASE_CHANNELS)
+    np.testing.assert_array_equal(got["phase"][0], np.array(phase, np.float32))
+
+
+def test_audio_is_the_source_wav_sample_range(lake):
+    _, con, index, reader = lake
+    got = reader.read([1, 12])["audio"]
+    assert got.shape == (2, WINDOW_SAMPLES) and got.dtype == np.float32
+    for row, i in zip(got, [1, 12]):
+        path = con.execute("SELECT source_path FROM audio WHERE take_id = ?",
+                           [index.takes[index.take[i]].take_id]).fetchone()[0]
+        start = int(index.start[i]) * SAMPLE_RATE // FPS
+        expect, rate = sf.read(path, start=start, stop=start + WINDOW_SAMPLES, dtype="float32")
+        assert rate == SAMPLE_RATE
+        np.testing.assert_array_equal(row, expect)
+
+
+def test_words_are_vocabulary_ids_of_the_word_at_each_frame(lake):
+    wh, con, index, reader = lake
+    rows = con.execute("SELECT take_id, start_s, end_s, word FROM words").fetchall()
+    train = {t.take_id for t in index.takes}
+    assert index.vocabulary.words == tuple(sorted({w for t, _, _, w in rows if t in train}))
+    assert index.vocabulary.ids(["zzz-not-a-word", index.vocabulary.words[0]]).tolist() == [1, 2]
+    i = 3
+    take, f0 = index.takes[index.take[i]].take_id, int(index.start[i])
+    expect = []
+    for f in range(f0, f0 + FRAMES_PER_WINDOW):  # the slow, obvious rule: the interval holding f / 60 s
+        hit = [w for t, a, b, w in rows if t == take and a <= f / FPS < b]
+        expect.append(index.vocabulary.words.index(hit[0]) + 2 if hit else 0)
+    got = reader.read([i])["words"][0]
+    assert got.tolist() == expect and len(set(expect)) > 3
+    per_code = WindowReader(build_index(wh, "train", fields=("words",), words_per="code", con=con), con)
+    middles = np.arange(0, FRAMES_PER_WINDOW, FRAMES_PER_CODE) + FRAMES_PER_CODE // 2
+    assert per_code.read([i])["words"][0].tolist() == [expect[m] for m in middles]
+
+
+def test_vocabulary_round_trips_and_is_reused(lake, tmp_path):
+    wh, con, index, _ = lake
+    path = index.vocabulary.save(tmp_path / "vocab.json")
+    assert Vocabulary.load(path) == index.vocabulary
+    test = build_index(wh, "test", fields=("words",), vocabulary=path, con=con)
+    assert test.vocabulary == index.vocabulary
+    (tmp_path / "bad.json").write_text('{"words": []}')
+    with pytest.raises(ValueError, match="bad.json is not a gesturedb vocabulary"):
+        Vocabulary.load(tmp_path / "bad.json")
+
+
+def test_stream_gives_what_read_gives_and_shards_cover_each_segment_once(lake):
+    _, _, index, reader = lake
+    for segment in range(len(index.segments)):
+        ids = index.segment_windows(segment)
+        streamed = list(reader.stream(segment))
+        batch = reader.read(ids)
+        assert [int(item["window"]) for item in streamed] == ids.tolist()
+        for name in ALL:
+            np.testing.assert_array_equal(np.stack([item[name] for item in streamed]), batch[name], err_msg=name)
+    shards = shard_segments(index, 2)
+    assert sorted(np.concatenate(shards).tolist()) == [0, 1, 2]
+    assert sorted(len(np.concatenate([index.segment_windows(s) for s in part])) for part in shards) == [5, 8]
+
+
+def test_decode_range_matches_the_whole_file_decode_at_another_rate(tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "a.wav"
+    sf.write(path, rng.uniform(-0.5, 0.5, (44100 * 3, 2)), 44100, subtype="FLOAT")
+    whole = load_audio(path).samples
+    with sf.SoundFile(path) as fh:
+        for start, n in [(0, 1000), (12345, 20000), (len(whole) - 500, 500), (len(whole) - 100, 300)]:
+            got = decode_range(fh, start, n)
+            expect = np.concatenate([whole[start: start + n], np.zeros(max(0, start + n - len(whole)), np.float32)])
+            np.testing.assert_allclose(got, expect, rtol=0, atol=1e-6)
+
+
+def test_bad_names_and_missing_encoders_give_clear_errors(lake):
+    wh, con, _, _ = lake
+    with pytest.raises(ValueError, match=r"no split 'trian' in .* it has test, train"):
+        build_index(wh, "trian", con=con)
+    with pytest.raises(ValueError, match="unknown field 'pose'; fields are poses, audio"):
+        build_index(wh, "train", fields=("pose",), con=con)
+    with pytest.raises(ValueError, match=r"no takes of speakers \[99\]; its speakers are 2, 10"):
+        build_index(wh, "train", speakers=[99], con=con)
+    with pytest.raises(ValueError, match="window .* and stride .* must be multiples of 8"):
+        build_index(wh, "train", fields=("codes",), window=100, con=con)
+    ingested = con.execute("SELECT max(snapshot_id) FROM ducklake_snapshots('lake') "
+                           "WHERE commit_message LIKE 'ingest %'").fetchone()[0]
+    with pytest.raises(ValueError, match=r"field 'codes' reads gesture_codes, made by a gesture encoder, and there is "
+                                         r"none at snapshot \d+: .*`gesturedb train.*`gesturedb encode"):
+        build_index(wh, "train", snapshot=ingested, fields=("codes",), con=con)
+    with pytest.raises(ValueError, match="snapshot 99999 is not in the warehouse"):
+        build_index(wh, "train", snapshot=99999, con=con)
