@@ -134,6 +134,13 @@ def _request(args: argparse.Namespace):
     wh = existing_warehouse(args.warehouse)
     check_encoder_ids(wh, args.encoder)
     check_split(wh, args.split, [args.speaker])
+    if args.preview is not None:
+        from warehouse.features import has_positions
+
+        if not has_positions(wh, args.speaker):  # a figure without bone lengths is a dot
+            from pipeline.datasets.beat2 import SMPLX_MODEL_HELP
+
+            raise ValueError(f"--preview: speaker {args.speaker}'s skeleton has no bone lengths; {SMPLX_MODEL_HELP}")
     ids = {encoder_kind(find_encoder(wh, "", e).kind).group: e for e in args.encoder}
     return GenerateRequest(args.audio, args.speaker, args.textgrid, args.out, args.split, args.mode,
                            tuple(args.exclude_take), tuple(args.exclude_emotion), subs, _seed(args), ids,

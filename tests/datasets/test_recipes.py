@@ -21,6 +21,7 @@ from tests.datasets.layouts import (
     corrupt_beat2_npz,
     corrupt_genea_tsv,
     overstate_bvh_frames,
+    truncate_file,
     write_beat2,
     write_genea2023,
     write_smplx_model,
@@ -182,13 +183,18 @@ def zeggs(tmp_path_factory, prefect_harness):
     root = tmp_path_factory.mktemp("zeggs")
     src = write_zeggs(root / "src")
     claimed, held = overstate_bvh_frames(src / "clean" / "002_Neutral_1_x_1_0.bvh")
+    for ext in ("bvh", "wav"):  # a take whose BVH was cut off in its hierarchy
+        shutil.copy(src / "clean" / f"006_Sad_0_x_1_0.{ext}", src / "clean" / f"011_Happy_0_x_1_0.{ext}")
+    truncate_file(src / "clean" / "011_Happy_0_x_1_0.bvh", 400)
     code = main(["ingest", str(src), "--dataset", "zeggs", "--warehouse", str(root / "wh"), "--quiet"])
     return src, Warehouse(root / "wh"), code, claimed - held
 
 
 def test_zeggs_styles_split_and_48k_audio_and_no_words(zeggs):
     src, wh, code, extra = zeggs
-    assert code == 0
+    assert code == 1  # the cut-off BVH fails alone
+    error = _rows(wh, "SELECT file, stage FROM ingest_errors WHERE take_id = '011_Happy_0_x_1_0'")
+    assert error == [{"file": str(src / "clean" / "011_Happy_0_x_1_0.bvh"), "stage": "bvh"}]
     rows = {r["take_id"]: r for r in _rows(wh, "SELECT t.take_id, t.speaker_id, t.emotion, s.split, "
                                                "a.source_sample_rate, a.sample_rate, a.n_samples, t.n_frames "
                                                "FROM takes t JOIN splits s USING (take_id) JOIN audio a USING (take_id)")}
@@ -245,3 +251,12 @@ def test_the_overlap_rule_cuts_pads_or_refuses_a_take_whose_audio_runs_long(tmp_
     assert any("trim to 3.000 s" in w.message for w in trimmed.warnings)
     with pytest.raises(AlignmentError, match=r"audio is 5\.000 s but motion .* is 3\.000 s"):
         zeggs.process(source, IngestOptions(split_rule="style", overlap="refuse"))
+
+
+def test_beat2_without_a_body_model_says_how_to_get_positions(beat2, tmp_path, capsys):
+    _, base, wh, _ = beat2
+    code = main(["generate", "--warehouse", str(wh.root), "--audio", str(base / "wave16k" / "2_scott_0_2_2.wav"),
+                 "--speaker", "2", "--out", str(tmp_path / "g.bvh"), "--preview", str(tmp_path / "g.mp4")])
+    err = capsys.readouterr().err
+    assert code == 2 and "no bone lengths" in err and "--smplx-model" in err and "smpl-x.is.tue.mpg.de" in err
+    assert not (tmp_path / "g.bvh").exists()
