@@ -40,7 +40,7 @@ from warehouse.features import (
 )
 from warehouse.models import LoadedEncoder, load_encoder
 from warehouse.rows import table_from_rows
-from warehouse.search_db import DatabaseEncoders, choose_encoders, load_matching_database
+from warehouse.search_db import DatabaseEncoders, NoDatabaseWindows, choose_encoders, load_matching_database
 from warehouse.store import Warehouse
 
 METHODS = ("qpgesture", "random", "audio_only", "text_only", "no_phase")
@@ -62,6 +62,7 @@ class SpeakerRun:
     positions: dict[str, list[np.ndarray]] = field(default_factory=dict)
     mean_speed: np.ndarray | None = None
     position_joints: tuple[str, ...] = ()  # the joints each positions array holds, in order
+    skipped: str | None = None  # why the speaker was not scored (no database to search)
 
 
 def query_ranges(wh: Warehouse, split: str, speaker: int, max_seconds: float,
@@ -81,7 +82,10 @@ def evaluate_speaker(warehouse: str, speaker: int, split: str, db_split: str, me
     """Generate every query of one speaker with every method; positions, rotations, audio and labels."""
     wh = Warehouse(warehouse)
     enc = choose_encoders(wh)
-    loaded = load_matching_database(wh, [speaker], db_split, enc)
+    try:
+        loaded = load_matching_database(wh, [speaker], db_split, enc)
+    except NoDatabaseWindows as e:  # e.g. a GENEA speaker recorded in val only: nothing to search for them
+        return SpeakerRun(skipped=str(e))
     models = QueryEncoders.for_database(wh, enc)
     sk = speaker_skeleton(wh, speaker)
     chain = upper_body_chain(sk.names, sk.parents, sk.offsets, sk.channels, sk.reference_row, joint_map=sk.joint_map)
@@ -206,6 +210,10 @@ def evaluate(warehouse: str, split: str = "test", speakers: list[int] | None = N
     for spk in speakers:  # per speaker: pooling speakers would correlate their skeletons, not their motion
         got = evaluate_speaker(str(wh.root), spk, split, db_split, methods, seed, max_seconds, segment_seconds,
                                needs_speed)
+        if got.skipped:
+            if not quiet:
+                print(f"evaluate: speaker {spk} skipped: {got.skipped}", file=sys.stderr)
+            continue
         if not got.truth:
             continue
         truth, by_method = _sequences(got, methods, fgd)

@@ -73,6 +73,10 @@ _WINDOWS_SQL = """
 """.format(FRAMES_PER_WINDOW=FRAMES_PER_WINDOW, WINDOW_SECONDS=float(WINDOW_SECONDS))
 
 
+class NoDatabaseWindows(ValueError):
+    """The chosen speakers have no complete 4 s window in the split (a speaker of the held-out splits only)."""
+
+
 def load_matching_database(wh: Warehouse, speakers: list[int], split: str = "train",
                            encoders: DatabaseEncoders | None = None) -> LoadedDatabase:
     """Every complete non-overlapping 240-frame window of the chosen speakers' split, as search arrays."""
@@ -84,7 +88,7 @@ def load_matching_database(wh: Warehouse, speakers: list[int], split: str = "tra
         windows = con.sql("SELECT take_id, win, emotion FROM db_windows ORDER BY take_id, win").fetchnumpy()
         n = len(windows["take_id"])
         if n == 0:
-            raise ValueError(f"no complete 4 s windows for speakers {speakers} in split {split!r} of {wh.root}")
+            raise NoDatabaseWindows(f"no complete 4 s windows for speakers {speakers} in split {split!r} of {wh.root}")
         codes = _window_rows(con, "gesture_codes", "x.code", f"x.code_index // {CODES_PER_WINDOW}",
                              "x.code_index", enc.gesture, n * CODES_PER_WINDOW)
         units = _window_rows(con, "audio_units", "x.g0, x.g1", 'x."window"', 'x."window", x.step', enc.audio,
