@@ -82,12 +82,12 @@ def train(warehouse: str, kinds: list[str] | None = None, profile: str = "small"
     snapshot = current_snapshot(con) if snapshot is None else check_snapshot(con, snapshot)
     if not list_takes(wh, speakers, snapshot=snapshot):
         raise ValueError(f"no committed takes in {wh.root} at snapshot {snapshot}: run `gesturedb ingest` first")
-    maps = {m or "beat" for m in wh.read("takes", ["joint_map"]).column("joint_map").to_pylist()}
-    if kinds is None and maps != {"beat"}:  # FGD's autoencoder is defined on BEAT's skeleton only
+    positions = {bool(p is None or p) for p in wh.read("takes", ["has_positions"]).column("has_positions").to_pylist()}
+    if kinds is None and False in positions:  # FGD's autoencoder scores positions: none without bone lengths
         names = [n for n in names if n != "fgd"]
         if not quiet:
-            print(f"train: fgd skipped: its autoencoder needs BEAT's joint map, these takes have "
-                  f"{', '.join(sorted(maps))}", file=sys.stderr)
+            print("train: fgd skipped: the takes' skeletons have no bone lengths (BEAT2: ingest with "
+                  "--smplx-model)", file=sys.stderr)
     out: dict[str, str] = {}
     for name in names:  # one model at a time: each already uses every core
         request = TrainRequest(profile=profile, seed=seed, steps=steps, checkpoint=checkpoints.get(name),

@@ -116,7 +116,8 @@ def training_set(wh: Warehouse, trains_on: str, split: str = "train", speakers: 
     """A split's pose segments or audio clips (by `trains_on`) at a snapshot (or now), for training a kind."""
     if trains_on == "poses":
         data = training_poses(wh, split, speakers, snapshot)
-        return TrainingSet(data.segments, data.fingerprint, data.speakers, split, len(data.takes))
+        skeleton = speaker_skeleton(wh, data.speakers[0]) if data.speakers else None
+        return TrainingSet(data.segments, data.fingerprint, data.speakers, split, len(data.takes), skeleton)
     segs = split_segments(wh, split, speakers, snapshot)
     if not segs:
         raise ValueError(f"no takes in split {split!r} in {wh.root}")

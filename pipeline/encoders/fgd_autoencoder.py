@@ -18,12 +18,13 @@ Architecture, as embedding_net.py defines it:
 What it sees: GENEA feeds joint positions. The warehouse stores rotations; the positions here are those of
 the 14 upper-body joints above Spine, relative to Spine, computed from the stored rotations on one reference
 skeleton (BEAT speaker 2's bone lengths, `reference_speaker`), so the features measure motion, not the
-speaker's proportions, and training and evaluation see the same function of the rotations. The kind writes
+speaker's proportions, and training and evaluation see the same function of the rotations. Another dataset's
+joint map uses its first training speaker's chain instead, stored in the config (`chain_*`). The kind writes
 no per-take table: `evaluate` embeds generated and real windows with `TrainedFGD.embed`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import pairwise
 
 import numpy as np
@@ -44,11 +45,11 @@ from pipeline.encoders.registry import (
     register,
 )
 from pipeline.evaluation.fgd import sequence_windows, window_starts
-from pipeline.evaluation.positions import upper_body_chain, upper_body_positions
+from pipeline.evaluation.positions import UpperBodyChain, upper_body_chain, upper_body_positions
 from pipeline.motion.joint_maps import BEAT
 
 LATENT = 32  # PoseEncoderConv's feature width, fixed by GENEA
-POSITION_DIM = 3 * (UPPER_BODY_JOINT_COUNT - 1)  # 14 joints relative to Spine
+POSITION_DIM = 3 * (UPPER_BODY_JOINT_COUNT - 1)  # BEAT: 14 joints relative to Spine
 _SLOPE = 0.2  # ConvNormRelu's LeakyReLU
 _LINEAR_SLOPE = 1.0  # GENEA's nn.LeakyReLU(True): the bool lands in negative_slope
 
@@ -60,6 +61,13 @@ class FGDConfig(ModelConfig):
     window: int = 2 * FPS  # frames per sample: 2 s (GENEA 2022's 60 frames at its 30 fps)
     stride: int = 0  # training windows every `stride` frames; 0: window // 2, as make_tensor
     reference_speaker: int = 2  # BEAT speaker whose bone lengths turn rotations into positions
+    # Another dataset's joint map: its chain (the first training speaker's bone lengths) instead of BEAT's
+    # reference speaker; empty for BEAT. Joints by name, parents in the chain, offsets (J x 3, cm) and the fixed
+    # rotations between mapped joints (J x 3 x 3), flattened.
+    chain_joints: tuple[str, ...] = ()
+    chain_parents: tuple[int, ...] = ()
+    chain_offsets: tuple[float, ...] = ()
+    chain_pre_rotations: tuple[float, ...] = ()
     lr: float = 5e-4
     betas: tuple[float, float] = (0.5, 0.999)
     batch_size: int = 64
@@ -148,6 +156,29 @@ def reference_positions(rotmat: np.ndarray, speaker: int) -> np.ndarray:
     return upper_body_positions(rotmat, chain).reshape(len(rotmat), -1).astype(np.float32)
 
 
+def chain_fields(chain: UpperBodyChain) -> dict:
+    """FGDConfig's chain_* fields of a chain (JSON-ready tuples)."""
+    return {"chain_joints": tuple(chain.joints), "chain_parents": tuple(int(p) for p in chain.parents),
+            "chain_offsets": tuple(float(v) for v in np.ravel(chain.offsets)),
+            "chain_pre_rotations": tuple(float(v) for v in np.ravel(chain.pre_rotations))}
+
+
+def config_positions(rotmat: np.ndarray, config: FGDConfig) -> np.ndarray:
+    """(F, 3 (J-1)) float32 positions the autoencoder sees: on the config's chain, else BEAT's reference speaker."""
+    if not config.chain_joints:
+        return reference_positions(rotmat, config.reference_speaker)
+    n = len(config.chain_joints)
+    chain = UpperBodyChain(tuple(config.chain_joints), np.asarray(config.chain_parents, np.int64),
+                           np.asarray(config.chain_offsets, np.float64).reshape(n, 3),
+                           np.asarray(config.chain_pre_rotations, np.float64).reshape(n, 3, 3), np.eye(3))
+    return upper_body_positions(rotmat, chain).reshape(len(rotmat), -1).astype(np.float32)
+
+
+def position_dim(config: FGDConfig) -> int:
+    """Values per frame of config_positions."""
+    return 3 * (len(config.chain_joints) - 1) if config.chain_joints else POSITION_DIM
+
+
 @dataclass
 class TrainedFGD:
     """A trained autoencoder (eval mode) with the normaliser of its training positions."""
@@ -163,9 +194,9 @@ class TrainedFGD:
         """(W, window, 42) normalised position windows of every sequence, `stride` apart (default: the config's)."""
         cfg = self.config
         stride = stride or cfg.window_stride
-        parts = [sequence_windows((reference_positions(r, cfg.reference_speaker) - self.mean) / self.std,
+        parts = [sequence_windows((config_positions(r, cfg) - self.mean) / self.std,
                                   cfg.window, stride) for r in rotmat_sequences]
-        return np.concatenate(parts) if parts else np.zeros((0, cfg.window, POSITION_DIM), np.float32)
+        return np.concatenate(parts) if parts else np.zeros((0, cfg.window, position_dim(cfg)), np.float32)
 
     @torch.no_grad()
     def embed(self, rotmat_sequences: list[np.ndarray], stride: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -190,7 +221,7 @@ class TrainedFGD:
 def train_fgd(clips: list[np.ndarray], config: FGDConfig | None = None) -> TrainedFGD:
     """Train the autoencoder on (F, 135) rotation clips; deterministic for a given config.seed."""
     config = config or FGDConfig.small()
-    positions = [reference_positions(c, config.reference_speaker) for c in clips if len(c)]
+    positions = [config_positions(c, config) for c in clips if len(c)]
     mean, std = fit_normalizer(positions)
     data = np.concatenate([sequence_windows((p - mean) / std, config.window, config.window_stride)
                            for p in positions])
@@ -204,7 +235,7 @@ def train_fgd(clips: list[np.ndarray], config: FGDConfig | None = None) -> Train
     gen = torch.Generator().manual_seed(config.seed)
     with torch.random.fork_rng(devices=[]):  # the init does not touch (or depend on) the caller's RNG
         torch.manual_seed(config.seed)
-        model = EmbeddingNet(POSITION_DIM, config.window)
+        model = EmbeddingNet(position_dim(config), config.window)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, betas=tuple(config.betas))
     model.train()
     history: list[float] = []
@@ -236,7 +267,7 @@ def state_for_checkpoint(trained: TrainedFGD) -> dict:
 def trained_from_checkpoint(state: dict) -> TrainedFGD:
     """Rebuild a TrainedFGD (eval mode) from state_for_checkpoint's dict."""
     config = FGDConfig.from_dict(state["config"])
-    model = EmbeddingNet(POSITION_DIM, config.window)
+    model = EmbeddingNet(position_dim(config), config.window)
     model.load_state_dict(state["state_dict"])
     model.eval()
     return TrainedFGD(model, state["mean"].numpy().astype(np.float32), state["std"].numpy().astype(np.float32),
@@ -245,10 +276,13 @@ def trained_from_checkpoint(state: dict) -> TrainedFGD:
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
     width = int(np.asarray(data.clips[0]).shape[-1]) if data.clips else BEAT.pose_dim
-    if width != BEAT.pose_dim:  # its positions are BEAT's reference speaker's 15 joints
-        raise ValueError(f"the FGD autoencoder is defined on BEAT's 15-joint skeleton (GENEA's EmbeddingNet on "
-                         f"the reference speaker's positions); these poses are {width} values wide "
-                         f"(another dataset's joint map), so FGD is not available for them")
+    if width != BEAT.pose_dim:  # another dataset's joint map: positions on its first speaker's bone lengths
+        sk = data.skeleton
+        if sk is None or sk.joint_map.pose_dim != width or not np.abs(sk.offsets).any():
+            raise ValueError(f"the FGD autoencoder needs bone lengths for these {width}-value poses, and the "
+                             f"training speakers' skeleton has none (BEAT2: ingest with --smplx-model)")
+        chain = upper_body_chain(sk.names, sk.parents, sk.offsets, joint_map=sk.joint_map)
+        request = replace(request, options={**request.options, **chain_fields(chain)})
     return fit_trained_model(FGDConfig, train_fgd, state_for_checkpoint, data, request)
 
 

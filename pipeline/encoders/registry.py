@@ -49,6 +49,7 @@ class TrainingSet:
     speakers: list[int]
     split: str
     n_takes: int
+    skeleton: Any = None  # poses: the first training speaker's Skeleton (bone lengths, joint map)
 
     @property
     def n_items(self) -> int:

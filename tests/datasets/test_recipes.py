@@ -260,3 +260,25 @@ def test_beat2_without_a_body_model_says_how_to_get_positions(beat2, tmp_path, c
     err = capsys.readouterr().err
     assert code == 2 and "no bone lengths" in err and "--smplx-model" in err and "smpl-x.is.tue.mpg.de" in err
     assert not (tmp_path / "g.bvh").exists()
+
+
+def test_the_fgd_autoencoder_of_another_joint_map_uses_its_speakers_bone_lengths(genea):
+    from flows.train import run_train
+    from pipeline.encoders.fgd_autoencoder import config_positions
+    from pipeline.evaluation.positions import upper_body_chain, upper_body_positions
+    from pipeline.formats.bvh import read_bvh
+    from pipeline.motion.joint_maps import GENEA2023
+    from warehouse.features import load_poses
+    from warehouse.models import load_encoder
+
+    src, wh, _, _ = genea
+    run_train(wh.root, kinds=["fgd"], steps=3, quiet=True)
+    fgd = load_encoder(wh, "fgd").model
+    assert fgd.config.chain_joints == GENEA2023.joints
+    # speaker 2 (the smallest training speaker) is trn_2023_v0_000's main agent: its BVH's bone lengths
+    bvh = read_bvh(src / "trn" / "main-agent" / "bvh" / "trn_2023_v0_000_main-agent.bvh")
+    chain = upper_body_chain(bvh.names, bvh.parents, bvh.offsets, joint_map=GENEA2023)
+    poses = load_poses(wh, ["trn_2023_v0_000_main-agent"])["trn_2023_v0_000_main-agent"]
+    np.testing.assert_allclose(config_positions(poses, fgd.config),
+                               upper_body_positions(poses, chain).reshape(len(poses), -1), atol=1e-4)
+    assert fgd.embed([poses])[0].shape[1] == 32  # GENEA's 32-d features, from 13 joints x 3 per frame
