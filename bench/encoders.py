@@ -13,8 +13,9 @@ estimator's bias for that many symbols; "excess" = MI - chance, the figure to co
 
     .venv/bin/python bench/encoders.py [--seconds 60] [--naive-frames 600] [--threads N] [--quick]
 
---quick is a seconds-long smoke run (an 8 s take, 60 frames of the naive PAE loop, one torch thread, which
-on a busy machine avoids OpenMP spin-waiting, 20 vq-wav2vec updates on 8 s crops of audio); its figures are
+--quick is a seconds-long smoke run (an 8 s take, 30 frames of the naive PAE loop, one torch thread, which
+on a busy machine avoids OpenMP spin-waiting, 2 training steps of the small VQ-VAE and PAE, each throughput
+timed once, the paper vq-wav2vec on 2 s, 5 vq-wav2vec updates on 8 s crops of audio); its figures are
 meaningless. GESTUREDB_SHARED points the BEAT part at another shared folder (or at none: it is skipped).
 """
 from __future__ import annotations
@@ -167,10 +168,14 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the synthetic take (at least 5 s)")
     ap.add_argument("--naive-frames", type=int, default=600, help="frames the per-frame PAE loop is timed on")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: all CPUs)")
-    ap.add_argument("--quick", action="store_true", help="tiny smoke run: an 8 s take, 60 naive frames, 1 thread")
+    ap.add_argument("--quick", action="store_true", help="tiny smoke run: an 8 s take, 30 naive frames, 1 thread")
     args = ap.parse_args()
-    if args.quick:
-        args.seconds, args.naive_frames, args.threads = 8.0, 60, 1
+    # training steps of the small VQ-VAE and PAE, timed runs of each throughput, seconds of the paper vq-wav2vec,
+    # vq-wav2vec updates of the unit report (None: its profile's)
+    train_steps, repeats, paper_seconds, w2v_steps = 20, 3, 10, None
+    if args.quick:  # every model and path once, at sizes that only show they run
+        args.seconds, args.naive_frames, args.threads = 8.0, 30, 1
+        train_steps, repeats, paper_seconds, w2v_steps = 2, 1, 2, 5
     torch.set_num_threads(args.threads)
     synth = synthesize_take(DemoTake("2_scott_0_9_9", 2, args.seconds, 3))
     skel = synth.skeleton
@@ -179,8 +184,8 @@ def main() -> None:
     frames = rotmat.shape[0]
     out: dict[str, float] = {"frames": frames, "audio_seconds": len(synth.audio) / 16000}
 
-    vq_small = gv.train_vqvae([rotmat], replace(gv.VQVAEConfig.small(), steps=20))
-    t, _ = _timed(lambda: gv.encode_takes(vq_small, [rotmat]))
+    vq_small = gv.train_vqvae([rotmat], replace(gv.VQVAEConfig.small(), steps=train_steps))
+    t, _ = _timed(lambda: gv.encode_takes(vq_small, [rotmat]), repeats)
     out["vqvae_small_frames_s"] = frames / t
     paper_cfg = gv.VQVAEConfig.paper()
     torch.manual_seed(0)
@@ -188,8 +193,8 @@ def main() -> None:
     t, _ = _timed(lambda: gv.encode_takes(vq_paper, [rotmat]), repeats=1)
     out["vqvae_paper_frames_s"] = frames / t
 
-    pae = ph.train_pae([rotmat], replace(ph.PAEConfig.small(), steps=20))
-    t_batched, _ = _timed(lambda: ph.encode_phase(pae, rotmat))
+    pae = ph.train_pae([rotmat], replace(ph.PAEConfig.small(), steps=train_steps))
+    t_batched, _ = _timed(lambda: ph.encode_phase(pae, rotmat), repeats)
     # The naive loop is slow: time it on 10 s (--naive-frames); its cost per frame does not depend on length.
     short = rotmat[:args.naive_frames]
     t_naive, _ = _timed(lambda: ph.encode_phase_naive(pae, short), repeats=1)
@@ -198,13 +203,13 @@ def main() -> None:
     out["pae_batched_over_naive"] = out["pae_batched_frames_s"] / out["pae_naive_frames_s"]
 
     units = au.fit_mfcc_units([synth.audio], au.MFCCUnitConfig())
-    t, _ = _timed(lambda: au.encode_units(units, synth.audio))
+    t, _ = _timed(lambda: au.encode_units(units, synth.audio), repeats)
     out["mfcc_units_audio_s_per_s"] = out["audio_seconds"] / t
 
     small = w2v.VqWav2Vec(w2vt.VqWav2VecTrainConfig.small().model_config())
-    t, _ = _timed(lambda: w2v.encode_units_vqwav2vec(small, synth.audio))
+    t, _ = _timed(lambda: w2v.encode_units_vqwav2vec(small, synth.audio), repeats)
     out["vqwav2vec_small_audio_s_per_s"] = out["audio_seconds"] / t
-    ten_s = synth.audio[: 10 * SAMPLE_RATE]  # the 512-channel model is slow on CPU: time it on 10 s
+    ten_s = synth.audio[: paper_seconds * SAMPLE_RATE]  # the 512-channel model is slow on CPU: 10 s of it
     t, _ = _timed(lambda: w2v.encode_units_vqwav2vec(w2v.VqWav2Vec(), ten_s), repeats=1)
     out["vqwav2vec_paper_audio_s_per_s"] = len(ten_s) / SAMPLE_RATE / t
 
@@ -226,13 +231,12 @@ def main() -> None:
     print(f"  text contexts  {out['text_contexts_s']:>12,.0f} contexts/s ({out['text_unique_fraction']:.0%} unique)")
     print("  GPU: none on this machine; paper-profile GPU step time not measured")
 
-    steps = 20 if args.quick else None
-    compare_units("demo", *demo_clips(8.0 if args.quick else None), steps, out)
+    compare_units("demo", *demo_clips(8.0 if args.quick else None), w2v_steps, out)
     beat = beat_clips(10.0 if args.quick else None)
     if beat is None:
         print(f"units vs phones, beat: skipped, no BEAT fixtures under {BEAT}")
     else:
-        compare_units("beat", *beat, steps, out)
+        compare_units("beat", *beat, w2v_steps, out)
     print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}))
 
 

@@ -7,9 +7,9 @@ of our reader. Last line: one JSON object.
 
 --frames sets the single take's length (120 fps frames), --takes how many of the demo corpus's takes the
 flow ingests, --demo-seconds a length for each of them instead of their own (about a minute). --quick is a
-seconds-long smoke run (240 frames, 2 demo takes of 3 s); its figures are meaningless. Reads nothing from
-../shared (all takes are synthetic), so GESTUREDB_SHARED, which points the other benchmarks at a shared
-folder, changes nothing here.
+seconds-long smoke run (240 frames timed once, 2 demo takes of 3 s); its figures are meaningless. Reads
+nothing from ../shared (all takes are synthetic), so GESTUREDB_SHARED, which points the other benchmarks at
+a shared folder, changes nothing here.
 """
 from __future__ import annotations
 
@@ -33,7 +33,8 @@ import pyarrow as pa
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout, installed or not
 
 from pipeline.beat import take as take_mod  # noqa: E402
-from pipeline.beat.take import IngestOptions, commit_id_for, process_take  # noqa: E402
+from pipeline.beat.take import process_take  # noqa: E402
+from pipeline.datasets.take import IngestOptions, commit_id_for  # noqa: E402
 from pipeline.contract import PIPELINE_VERSION  # noqa: E402
 from pipeline.demo.corpus import DEMO_TAKES, DemoTake, write_demo_corpus  # noqa: E402
 from pipeline.formats.sources import discover_takes, sha256_file  # noqa: E402
@@ -77,8 +78,9 @@ def main() -> None:
     ap.add_argument("--demo-seconds", type=float, default=None, help="length of each demo take (default: its own)")
     ap.add_argument("--quick", action="store_true", help="tiny smoke run: 240 frames, 2 demo takes of 3 s")
     args = ap.parse_args()
+    repeats = 3  # timed ingests of the single take (the fastest counts)
     if args.quick:
-        args.frames, args.takes, args.demo_seconds = 240, 2, 3.0
+        args.frames, args.takes, args.demo_seconds, repeats = 240, 2, 3.0, 1
     demo = tuple(t if args.demo_seconds is None else replace(t, duration_s=args.demo_seconds)
                  for t in DEMO_TAKES[:args.takes])
     pa.set_cpu_count(1)
@@ -95,7 +97,7 @@ def main() -> None:
         wh_one, wh_peer = Warehouse(tmp / "wh_one"), Warehouse(tmp / "wh_peer")
         _ingest_one(source, wh_one)
         _ingest_one(source, wh_peer)
-        one_core, stages = _best(lambda: _ingest_one(source, wh_one))
+        one_core, stages = _best(lambda: _ingest_one(source, wh_one), repeats)
 
         # Peer: identical ingest with the BVH motion parsed by numpy.loadtxt.
         real_read = take_mod.read_bvh

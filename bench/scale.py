@@ -33,23 +33,28 @@ are printed beside them. Last stdout line: one JSON object.
 the scales also ingested with dask-local:2; by default 1x and 10x only: on 2 cores dask-local:2 ingests about
 half as many takes/s as threads, so 50x and 100x would add some 25 minutes. --keep DIR builds in DIR and
 keeps the warehouses and source trees there. --quick is a smoke run well under a minute: 2 takes of 5 s at
-1x and 2x, 1 training step, dask-local:2 at 1x only; its figures are meaningless. Reads nothing from
+1x and 2x, 1 training step, each query timed once, dask-local:2 at 1x only, OpenMP threads that sleep when
+idle (OMP_WAIT_POLICY=PASSIVE unless set); its figures are meaningless. Reads nothing from
 ../shared (all takes are synthetic), so GESTUREDB_SHARED changes nothing here.
 """
 from __future__ import annotations
 
 import os
+import sys
 
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("DO_NOT_TRACK", "1")
+if "--quick" in sys.argv[1:]:
+    # Read by OpenMP when torch loads, before the arguments are parsed: idle torch threads of the smoke run sleep
+    # instead of spinning, which on a busy machine made its 1-step training and encoding several times slower.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
 import json
 import math
 import shutil
 import statistics
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -571,7 +576,7 @@ def main() -> None:
     corpus_takes: tuple[DemoTake, ...] = demo_takes()
     if args.quick:
         corpus_takes = demo_takes(2, 5.0)  # speaker 2's test take and a train take: the search has a window
-        args.scales, args.dask_scales, args.steps, args.repeats, args.load_repeats = [1, 2], [1], 1, 2, 1
+        args.scales, args.dask_scales, args.steps, args.repeats, args.load_repeats = [1, 2], [1], 1, 1, 1
     args.scales = sorted(set(args.scales) | {1})
     load_before = os.getloadavg()
     t_start = time.perf_counter()

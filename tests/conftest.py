@@ -16,6 +16,9 @@ import pytest
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("DO_NOT_TRACK", "1")
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+# idle OpenMP threads sleep instead of spinning: on a busy 2-core machine spinning made training several times
+# slower; on an idle one it changes nothing (it must be set before torch is first imported)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("GESTUREDB_SHARED") or ROOT.parent / "shared")

@@ -21,8 +21,12 @@ TIMEOUT_S = 180  # each --quick run takes 1-15 s; the limit only stops a hang
 
 
 def _run(bench: str, shared: Path, tmp_path: Path) -> tuple[dict, str]:
+    from prefect.settings import PREFECT_API_URL
+
     env = dict(os.environ, GESTUREDB_SHARED=str(shared), PREFECT_HOME=str(tmp_path / "prefect"),
                PREFECT_SERVER_ANALYTICS_ENABLED="false", DO_NOT_TRACK="1", PREFECT_LOGGING_LEVEL="WARNING")
+    if PREFECT_API_URL.value():  # the session's test server: a bench's flows need not start one of their own
+        env["PREFECT_API_URL"] = PREFECT_API_URL.value()
     proc = subprocess.run([sys.executable, str(ROOT / "bench" / bench), "--quick"], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=TIMEOUT_S)
     assert proc.returncode == 0, f"{bench} exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
@@ -44,7 +48,7 @@ READS_SHARED = [b for b in BENCHES if b not in ("scale.py", "torch_dataset.py")]
 
 
 @pytest.mark.parametrize("bench", READS_SHARED)
-def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path):
+def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path, prefect_harness):
     summary, out = _run(bench, shared_dir, tmp_path)
     if bench == "preview.py":  # the real-skeleton BVH, drawn by both drawers (frames of 120 px: 3 px lines)
         assert summary["motion"] == "shared" and summary["frames"] == 120
@@ -60,7 +64,7 @@ def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path):
 
 
 @pytest.mark.parametrize("bench", BENCHES)
-def test_bench_runs_tiny_without_shared(bench, tmp_path):
+def test_bench_runs_tiny_without_shared(bench, tmp_path, prefect_harness):
     missing = tmp_path / "no-shared-here"
     summary, out = _run(bench, missing, tmp_path)
     if bench == "preview.py":  # the demo corpus's motion stands in for the shared fixture

@@ -58,7 +58,7 @@ def test_train_prints_the_new_encoder_and_records_it(trained, capsys):
     root, wh, fixture_ids = trained
     takes = source_takes(root)
     capsys.readouterr()
-    assert main(["train", "--warehouse", str(wh), "--kind", "gesture", "--steps", "7", "--seed", "3", "--quiet",
+    assert main(["train", "--warehouse", str(wh), "--kind", "gesture", "--steps", "2", "--seed", "3", "--quiet",
                  "--option", "encode_scope=take"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert len(out) == 1 and re.fullmatch(r"gesture\tvq-[0-9a-f]{12}", out[0]), out
@@ -71,7 +71,7 @@ def test_train_prints_the_new_encoder_and_records_it(trained, capsys):
     assert row["train_speakers"] == sorted({speaker for speaker, _ in train_takes})
     assert row["train_frames"] == sum(round(seconds * 60) for _, seconds in train_takes)  # 60 fps poses
     config = json.loads(row["config_json"])
-    assert config["steps"] == 7 and config["seed"] == 3
+    assert config["steps"] == 2 and config["seed"] == 3
     assert config["encode_scope"] == "take" and config["signature_space"] == "normalised"  # one option, one field
     assert (wh / row["checkpoint"]).is_file()
 

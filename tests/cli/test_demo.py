@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-TAKES, SECONDS, STEPS = 2, 8.0, 5
+TAKES, SECONDS, STEPS = 2, 8.0, 1  # the CLI's smallest demo: 2 takes of 8 s; one training step per encoder
 
 
 def test_a_small_demo_runs_the_whole_pipeline(tmp_path, prefect_harness):
@@ -19,8 +19,9 @@ def test_a_small_demo_runs_the_whole_pipeline(tmp_path, prefect_harness):
     from warehouse.catalog import query
     from warehouse.store import Warehouse
 
-    # the session's Prefect test server: the process skips starting a temporary one of its own
-    env = {**os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "DO_NOT_TRACK": "1",
+    # the session's Prefect test server: the process skips starting a temporary one of its own. Idle OpenMP
+    # threads sleep instead of spinning: on a busy machine spinning torch threads train several times slower.
+    env = {"OMP_WAIT_POLICY": "PASSIVE", **os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "DO_NOT_TRACK": "1",
            "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
            **({"PREFECT_API_URL": PREFECT_API_URL.value()} if PREFECT_API_URL.value() else {})}
     wh = tmp_path / "demo_wh"

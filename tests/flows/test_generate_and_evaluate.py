@@ -106,7 +106,7 @@ def test_a_database_without_the_encoders_output_is_refused(held_out, tmp_path):
 
     shutil.copytree(held_out[0].root, tmp_path / "wh")
     other = Warehouse(tmp_path / "wh")
-    new_id = run_train(other.root, kinds=["gesture"], steps=5, seed=3, quiet=True)["gesture"]
+    new_id = run_train(other.root, kinds=["gesture"], steps=1, seed=3, quiet=True)["gesture"]  # any new encoder
     with pytest.raises(ValueError, match=f"{new_id}.*gesturedb encode"):
         load_matching_database(other, [2], "train", choose_encoders(other, {"gesture": new_id}))
 

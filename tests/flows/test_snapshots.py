@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
+from dataclasses import replace
 from pathlib import Path
 
 import duckdb
@@ -76,7 +78,10 @@ def test_retraining_at_the_first_snapshot_gives_the_same_encoder_even_after_main
 
 
 def test_a_reader_session_stays_open_while_ingest_replaces_a_take(tmp_path, prefect_harness):
-    write_demo_corpus(tmp_path / "src", TAKES)
+    from prefect.settings import PREFECT_API_URL
+
+    takes = tuple(replace(t, duration_s=4.0) for t in TAKES)  # short takes: their length plays no part here
+    write_demo_corpus(tmp_path / "src", takes)
     assert run_ingest(tmp_path / "src", tmp_path / "wh", workers=1, quiet=True).count("ok") == 2
     reader = duckdb.connect()  # as a person in the duckdb CLI holds it: attached, read-only, left open
     for ext in ("ducklake", "sqlite_scanner"):
@@ -85,14 +90,17 @@ def test_a_reader_session_stays_open_while_ingest_replaces_a_take(tmp_path, pref
     reader.execute(f"ATTACH 'ducklake:sqlite:{wh_dir}/catalog.sqlite' AS wh (DATA_PATH '{wh_dir}/data/', READ_ONLY)")
     sql = "SELECT commit_id FROM wh.takes WHERE take_id = '2_scott_0_9_9'"
     old = reader.execute(sql).fetchone()[0]
-    write_demo_corpus(tmp_path / "src", (DemoTake("2_scott_0_9_9", 2, 8.0, 9),))
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    write_demo_corpus(tmp_path / "src", (DemoTake("2_scott_0_9_9", 2, 4.0, 9),))
+    # the session's Prefect test server: the ingest process skips starting a temporary one of its own
+    env = {**os.environ, "PYTHONPATH": str(ROOT),
+           **({"PREFECT_API_URL": PREFECT_API_URL.value()} if PREFECT_API_URL.value() else {})}
     proc = subprocess.Popen([sys.executable, "-m", "gesturedb.cli", "ingest", str(tmp_path / "src"), "--warehouse",
                              str(wh_dir), "--quiet"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     answers = set()
     while proc.poll() is None:  # the reader keeps asking while the ingest runs
         answers.add(reader.execute(sql).fetchone()[0])
         assert reader.execute("SELECT count(*) FROM wh.poses WHERE take_id = '2_scott_0_9_9'").fetchone()[0] > 0
+        time.sleep(0.02)  # still dozens of reads a second, and the ingest process gets a core of its own
     out, err = proc.communicate()
     assert proc.returncode == 0, err
     new = reader.execute(sql).fetchone()[0]

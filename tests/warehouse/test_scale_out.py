@@ -14,13 +14,16 @@ from pathlib import Path
 import duckdb
 
 REPO = Path(__file__).resolve().parents[2]
-TAKES, SECONDS, STEPS = 2, 8.0, 5
+TAKES, SECONDS, STEPS = 2, 8.0, 1  # the CLI's smallest demo: 2 takes of 8 s; one training step per encoder
 
 
 def _env(s3) -> dict[str, str]:
     from prefect.settings import PREFECT_API_URL
 
-    return {**os.environ, **s3.env, "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "DO_NOT_TRACK": "1",
+    # Idle OpenMP threads sleep instead of spinning: on a busy machine spinning torch threads train several times
+    # slower.
+    return {"OMP_WAIT_POLICY": "PASSIVE", **os.environ, **s3.env, "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+            "DO_NOT_TRACK": "1",
             "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
             **({"PREFECT_API_URL": PREFECT_API_URL.value()} if PREFECT_API_URL.value() else {})}
 
@@ -92,7 +95,7 @@ def test_demo_on_dask_workers_into_a_postgres_catalog_and_s3_files(tmp_path, pre
     # the first folder sees it.
     from pipeline.demo.corpus import DemoTake, write_demo_corpus
 
-    write_demo_corpus(tmp_path / "more", (DemoTake("10_kieks_0_9_9", 10, 6.0, 7),))
+    write_demo_corpus(tmp_path / "more", (DemoTake("10_kieks_0_9_9", 10, 4.0, 7),))
     other = tmp_path / "other_machine"
     _gesturedb(env, "ingest", str(tmp_path / "more"), "--warehouse", str(other), "--catalog", postgres_uri,
                "--data", data, "--quiet")
