@@ -124,11 +124,12 @@ class Warehouse:
                     for name in (*DERIVED_TABLES, *SUMMARY_TABLES)]
         if skeleton is not None and self._stores_skeleton(skeleton[0], take_id):
             skeleton_id, rows = skeleton
-            # Content-addressed and stored once; its reference frame comes from the smallest take id that uses it,
-            # so that a warehouse holds the same skeleton rows whatever order its takes were ingested in.
+            # Content-addressed and stored once; its reference frame comes from the smallest take id that uses it
+            # (as that take's sources are now), so that a warehouse holds the same skeleton rows whatever order its
+            # takes were ingested in.
             changes.insert(0, Replace("skeletons", self._rows("skeletons", rows, speaker_id),
                                       "skeleton_id = ?", (skeleton_id,), exclusive=True,
-                                      unless=("skeletons", "skeleton_id = ? AND source_take_id <= ?",
+                                      unless=("skeletons", "skeleton_id = ? AND source_take_id < ?",
                                               (skeleton_id, take_id))))
         if joint_map is not None and not self._has_joint_map(joint_map[0]):
             name, rows = joint_map  # a joint map is code, the same in every warehouse: stored once
@@ -141,11 +142,12 @@ class Warehouse:
         return bool(con.execute("SELECT count(*) FROM joint_maps WHERE joint_map = ?", [name]).fetchone()[0])
 
     def _stores_skeleton(self, skeleton_id: str, take_id: str) -> bool:
-        """Whether this take's commit (re)writes the skeleton: none stored yet, or stored from a larger take id."""
+        """Whether this take's commit (re)writes the skeleton: none stored yet, or stored from this take (its
+        sources changed) or a larger take id."""
         con = self.connection(create=True)
         stored = con.execute("SELECT min(source_take_id) FROM skeletons WHERE skeleton_id = ?",
                              [skeleton_id]).fetchone()[0]
-        return stored is None or take_id < stored
+        return stored is None or take_id <= stored
 
     def record_errors(self, speaker_id: int, take_id: str, table: pa.Table) -> None:
         """Append ingest_errors rows of one take (history is never rewritten)."""

@@ -159,6 +159,10 @@ def test_a_skeletons_reference_frame_does_not_depend_on_ingest_order(tmp_path):
     assert stored[0] == stored[1] == [
         {"joint_index": 0, "reference_values": [1.0, 2.0, 3.0], "source_take_id": "2_scott_0_1_1"},
         {"joint_index": 1, "reference_values": [4.0, 5.0, 6.0], "source_take_id": "2_scott_0_1_1"}]
+    # that take's sources change: its new reference frame replaces the old one (the other take's never does)
+    wh.commit_take(2, "2_scott_0_1_1", "d1", _take_tables("2_scott_0_1_1", "d1", 1),
+                   ("sk1", _skeleton_rows("sk1", "2_scott_0_1_1", [7.0] * 6)))
+    assert query(wh, "SELECT DISTINCT reference_values FROM skeletons").column(0).to_pylist() == [[7.0] * 3]
 
 
 def test_a_commit_that_fails_midway_changes_nothing(tmp_path):
