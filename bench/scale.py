@@ -33,7 +33,7 @@ are printed beside them. Last stdout line: one JSON object.
 the scales also ingested with dask-local:2; by default 1x and 10x only: on 2 cores dask-local:2 ingests about
 half as many takes/s as threads, so 50x and 100x would add some 25 minutes. --keep DIR builds in DIR and
 keeps the warehouses and source trees there. --quick is a smoke run well under a minute: 2 takes of 5 s at
-1x and 2x, 1 training step, each query timed once, dask-local:2 at 1x only, OpenMP threads that sleep when
+1x and 2x, 1 training step, each query timed once, no dask-local run, OpenMP threads that sleep when
 idle (OMP_WAIT_POLICY=PASSIVE unless set); its figures are meaningless. Reads nothing from
 ../shared (all takes are synthetic), so GESTUREDB_SHARED changes nothing here.
 """
@@ -571,12 +571,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="timed runs of each query (median)")
     ap.add_argument("--load-repeats", type=int, default=3, help="timed search-database loads (median)")
     ap.add_argument("--keep", type=Path, default=None, help="build in DIR and keep every warehouse there")
-    ap.add_argument("--quick", action="store_true", help="tiny smoke run: 2 takes of 5 s at 1x and 2x")
+    ap.add_argument("--quick", action="store_true", help="tiny smoke run: 2 takes of 5 s at 1x and 2x, threads only")
     args = ap.parse_args()
     corpus_takes: tuple[DemoTake, ...] = demo_takes()
     if args.quick:
         corpus_takes = demo_takes(2, 5.0)  # speaker 2's test take and a train take: the search has a window
-        args.scales, args.dask_scales, args.steps, args.repeats, args.load_repeats = [1, 2], [1], 1, 1, 1
+        # no dask-local run: starting its cluster is most of a smoke run, and tests/warehouse/test_scale_out.py
+        # runs the same flows on Dask workers
+        args.scales, args.dask_scales, args.steps, args.repeats, args.load_repeats = [1, 2], [], 1, 1, 1
     args.scales = sorted(set(args.scales) | {1})
     load_before = os.getloadavg()
     t_start = time.perf_counter()

@@ -47,9 +47,11 @@ from torch.utils.data import DataLoader
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout, installed or not
 
-from flows.ingest import IngestOptions, ingest_take  # the options type the flow's task takes
+from flows.ingest import ingest_take
 from gesturedb.torch import WindowDataset, WindowStream
+from gesturedb.torch import loader as window_loader
 from pipeline.contract import FRAMES_PER_WINDOW
+from pipeline.datasets.take import IngestOptions
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
 from pipeline.formats.sources import discover_takes
 from warehouse.features import load_poses
@@ -209,7 +211,8 @@ def main() -> None:
               f"{args.batch}; index built in {index_s:.2f} s")
 
         def loader(ds, workers: int, **kw) -> DataLoader:
-            return DataLoader(ds, batch_size=args.batch, num_workers=workers, persistent_workers=workers > 0, **kw)
+            return window_loader(ds, batch_size=args.batch, num_workers=workers, persistent_workers=workers > 0,
+                                 **kw)
 
         cases = [run_case("naive (whole table)", lambda: _naive(wh, ix, args.batch, args.epochs, args.seed))]
         for workers in (0, args.workers):

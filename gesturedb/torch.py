@@ -1,10 +1,9 @@
 """PyTorch datasets of fixed-length windows straight from the warehouse (no export, no LMDB cache).
 
-    from torch.utils.data import DataLoader
-    from gesturedb.torch import WindowDataset, WindowStream
+    from gesturedb.torch import WindowDataset, WindowStream, loader
 
     train = WindowDataset("wh", split="train", fields=("poses", "audio", "codes"))
-    for batch in DataLoader(train, batch_size=32, shuffle=True, num_workers=4):
+    for batch in loader(train, batch_size=32, shuffle=True, num_workers=4):
         batch["poses"]  # (32, 240, 135) float32; batch["audio"] (32, 64000); batch["codes"] (32, 30) int64
 
 `WindowDataset` is map-style: the DataLoader's sampler picks windows and each batch is one range query per
@@ -12,6 +11,10 @@ table (`__getitems__`). `WindowStream` is iterable: each DataLoader worker strea
 share, by window count) in record batches, shuffled by take and through a buffer when asked. Both pin the
 snapshot they were made at (or the one named): an ingest that commits while they train changes nothing
 they read. Fields, shapes and the window grid are described in `warehouse/windows.py`.
+
+Workers must not be forked from a process that has the catalog open: SQLite forbids carrying its open files
+into a child, and a forked worker then reads a "malformed" catalog. `loader` is a DataLoader whose workers
+start in the forkserver context; with a plain DataLoader pass `multiprocessing_context="forkserver"` (or spawn).
 """
 from __future__ import annotations
 
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset, IterableDataset, get_worker_info
+from torch.utils.data import DataLoader, Dataset, IterableDataset, get_worker_info
 
 from pipeline.contract import FRAMES_PER_WINDOW
 from warehouse.store import Warehouse
@@ -35,7 +38,16 @@ from warehouse.windows import (
     shard_segments,
 )
 
-__all__ = ["FIELDS", "PHASE_PARAMS", "Vocabulary", "WindowDataset", "WindowStream"]
+__all__ = ["FIELDS", "PHASE_PARAMS", "WORKER_CONTEXT", "Vocabulary", "WindowDataset", "WindowStream", "loader"]
+
+WORKER_CONTEXT = "forkserver"  # workers start from a clean process, never a fork of one holding the catalog
+
+
+def loader(dataset: Dataset, **kwargs) -> DataLoader:
+    """A torch DataLoader over a window dataset whose workers (if any) start in WORKER_CONTEXT, not by fork."""
+    if kwargs.get("num_workers", 0) > 0:
+        kwargs.setdefault("multiprocessing_context", WORKER_CONTEXT)
+    return DataLoader(dataset, **kwargs)
 
 
 class _Windows:

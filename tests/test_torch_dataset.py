@@ -9,7 +9,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from flows.ingest import ingest_take
-from gesturedb.torch import WindowDataset, WindowStream
+from gesturedb.torch import WindowDataset, WindowStream, loader
 from pipeline.beat.take import IngestOptions
 from pipeline.contract import CODES_PER_WINDOW, FRAMES_PER_WINDOW, POSE_DIM, WINDOW_SAMPLES
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
@@ -45,7 +45,7 @@ def test_an_item_is_a_dict_of_tensors(datasets):
 
 def test_iterable_dataset_with_two_workers_yields_every_window_once(datasets):
     ds, stream = datasets
-    got = _collect(DataLoader(stream, batch_size=3, num_workers=2))
+    got = _collect(loader(stream, batch_size=3, num_workers=2))
     assert sorted(got["window"].tolist()) == list(range(TRAIN_WINDOWS))  # none twice, none missing
     assert got["window"].tolist() != list(range(TRAIN_WINDOWS))  # shuffled
     expect = _collect(DataLoader(ds, batch_size=TRAIN_WINDOWS))
@@ -57,7 +57,7 @@ def test_iterable_dataset_with_two_workers_yields_every_window_once(datasets):
 def test_map_dataset_with_workers_gives_the_tensors_it_gives_without(datasets):
     ds, _ = datasets
     alone = _collect(DataLoader(ds, batch_size=4))
-    workers = _collect(DataLoader(ds, batch_size=4, num_workers=2))
+    workers = _collect(loader(ds, batch_size=4, num_workers=2))
     assert alone["window"].tolist() == list(range(TRAIN_WINDOWS))
     for name in alone:
         assert torch.equal(alone[name], workers[name]), name

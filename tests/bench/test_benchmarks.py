@@ -43,8 +43,9 @@ def test_the_benchmarks_are_the_ones_listed_here():
                        "torch_dataset.py"]
 
 
-# scale.py and torch_dataset.py synthesise every take and read nothing from ../shared: one run (without it) covers each
-READS_SHARED = [b for b in BENCHES if b not in ("scale.py", "torch_dataset.py")]
+# ingest.py, scale.py and torch_dataset.py synthesise every take and read nothing from ../shared: one run
+# (without it) covers each
+READS_SHARED = [b for b in BENCHES if b not in ("ingest.py", "scale.py", "torch_dataset.py")]
 
 
 @pytest.mark.parametrize("bench", READS_SHARED)

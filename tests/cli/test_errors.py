@@ -5,6 +5,7 @@ import logging
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -91,9 +92,17 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("command, argv, names", CASES, ids=[f"{c[0].replace(' ', '-')}-{i}" for i, c in enumerate(CASES)])
-def test_a_bad_argument_is_one_line_on_stderr(places, command, argv, names):
-    out = gesturedb(*[a.format(**places) for a in argv])
+@pytest.fixture(scope="module")
+def refusals(places) -> list[subprocess.CompletedProcess]:
+    """Every case's command, run as fresh processes a few at a time (each is mostly Python starting up)."""
+    with ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2)) as pool:
+        return list(pool.map(lambda case: gesturedb(*[a.format(**places) for a in case[1]]), CASES))
+
+
+@pytest.mark.parametrize("case", range(len(CASES)), ids=[f"{c[0].replace(' ', '-')}-{i}" for i, c in enumerate(CASES)])
+def test_a_bad_argument_is_one_line_on_stderr(places, refusals, case):
+    command, _, names = CASES[case]
+    out = refusals[case]
     assert out.returncode == 2, out
     lines = out.stderr.splitlines()
     assert len(lines) == 1, out.stderr

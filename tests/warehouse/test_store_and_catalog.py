@@ -361,7 +361,11 @@ def test_catalog_still_works_after_the_warehouse_folder_moves(tmp_path):
 _INGEST_SNAPSHOT = re.compile(r"ingest (\d+)_\S+ [0-9a-f]+")
 
 
-def test_two_processes_ingest_different_speakers_into_one_warehouse_at_once(tmp_path):
+def test_two_processes_ingest_different_speakers_into_one_warehouse_at_once(tmp_path, prefect_harness):
+    from prefect.settings import PREFECT_API_URL
+
+    # both clients of the session's Prefect test server: neither starts a temporary one of its own
+    api = {"PREFECT_API_URL": PREFECT_API_URL.value()} if PREFECT_API_URL.value() else {}
     takes = tuple(DemoTake(f"{spk}_{name}_0_{i}_{i}", spk, 2.0, spk * 100 + i)
                   for spk, name in ((2, "scott"), (10, "kieks")) for i in range(9, 17))
     write_demo_corpus(tmp_path / "src", takes)
@@ -369,7 +373,7 @@ def test_two_processes_ingest_different_speakers_into_one_warehouse_at_once(tmp_
     procs = {spk: subprocess.Popen(
         [sys.executable, "-m", "gesturedb.cli", "ingest", str(tmp_path / "src"), "--warehouse", str(wh.root),
          "--speakers", str(spk), "--workers", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, env={**ENV, "PREFECT_HOME": str(tmp_path / f"prefect-{spk}")}) for spk in (2, 10)}
+        text=True, env={**ENV, "PREFECT_HOME": str(tmp_path / f"prefect-{spk}"), **api}) for spk in (2, 10)}
     for spk, proc in procs.items():
         out, err = proc.communicate(timeout=180)
         assert proc.returncode == 0, err
