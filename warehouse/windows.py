@@ -14,8 +14,9 @@ the take's source file range (resampled to 16 kHz as `pipeline.formats.audio.loa
 the end of the file); `words` word ids per frame (T,) or per code (T / 8,) int64 from a `Vocabulary`; `text`
 (T / 8, 384) float32 text contexts; `codes` (T / 8,) int64 gesture codes; `phase` (T, 4, 8) float32, the
 PHASE_PARAMS of each frame. Every read sees the snapshot the index was built at (`AT (VERSION => n)`), on
-a read-only connection that each process and thread opens for itself: a forked DataLoader worker never
-uses its parent's, and a concurrent ingest changes nothing a reader sees.
+a read-only connection that each process and thread opens for itself: a DataLoader worker never uses its
+parent's (start workers by forkserver or spawn: gesturedb.torch.loader), and a concurrent ingest changes nothing
+a reader sees.
 """
 from __future__ import annotations
 
@@ -540,7 +541,7 @@ class WindowReader:
 
     @property
     def con(self) -> duckdb.DuckDBPyConnection:
-        """This process's and thread's connection (a forked worker opens a new one: its parent's stays unused)."""
+        """This process's and thread's connection (a worker opens its own: its parent's stays unused)."""
         key = self._owner()
         con = self._cons.get(key)
         if con is None:
