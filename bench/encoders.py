@@ -163,20 +163,8 @@ def _timed(fn, repeats=3):
     return best, out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0, help="length of the synthetic take (at least 5 s)")
-    ap.add_argument("--naive-frames", type=int, default=600, help="frames the per-frame PAE loop is timed on")
-    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: all CPUs)")
-    ap.add_argument("--quick", action="store_true", help="tiny smoke run: an 8 s take, 30 naive frames, 1 thread")
-    args = ap.parse_args()
-    # training steps of the small VQ-VAE and PAE, timed runs of each throughput, seconds of the paper vq-wav2vec,
-    # vq-wav2vec updates of the unit report (None: its profile's)
-    train_steps, repeats, paper_seconds, w2v_steps = 20, 3, 10, None
-    if args.quick:  # every model and path once, at sizes that only show they run
-        args.seconds, args.naive_frames, args.threads = 8.0, 30, 1
-        train_steps, repeats, paper_seconds, w2v_steps = 2, 1, 2, 5
-    torch.set_num_threads(args.threads)
+def throughput(args, train_steps: int, repeats: int, paper_seconds: int) -> dict[str, float]:
+    """Encode throughput of every encoder on one synthetic take, printed and returned."""
     synth = synthesize_take(DemoTake("2_scott_0_9_9", 2, args.seconds, 3))
     skel = synth.skeleton
     motion = resample_motion(synth.motion_120fps, list(skel.channels), 120, 60)
@@ -231,6 +219,32 @@ def main() -> None:
     print(f"  text contexts  {out['text_contexts_s']:>12,.0f} contexts/s ({out['text_unique_fraction']:.0%} unique)")
     print("  GPU: none on this machine; paper-profile GPU step time not measured")
 
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="length of the synthetic take (at least 5 s)")
+    ap.add_argument("--naive-frames", type=int, default=600, help="frames the per-frame PAE loop is timed on")
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: all CPUs)")
+    ap.add_argument("--quick", action="store_true", help="tiny smoke run: an 8 s take, 30 naive frames, 1 thread")
+    ap.add_argument("--parts", default="throughput,units",
+                    help="comma-separated: throughput (encode speed per encoder), units (units vs phones)")
+    args = ap.parse_args()
+    parts = {p.strip() for p in args.parts.split(",") if p.strip()}
+    if not parts or parts - {"throughput", "units"}:
+        ap.error(f"--parts takes throughput and/or units, not {args.parts!r}")
+    # training steps of the small VQ-VAE and PAE, timed runs of each throughput, seconds of the paper vq-wav2vec,
+    # vq-wav2vec updates of the unit report (None: its profile's)
+    train_steps, repeats, paper_seconds, w2v_steps = 20, 3, 10, None
+    if args.quick:  # every model and path once, at sizes that only show they run
+        args.seconds, args.naive_frames, args.threads = 8.0, 30, 1
+        train_steps, repeats, paper_seconds, w2v_steps = 2, 1, 2, 5
+    torch.set_num_threads(args.threads)
+    out: dict[str, float] = throughput(args, train_steps, repeats, paper_seconds) if "throughput" in parts else {}
+    if "units" not in parts:
+        print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}))
+        return
     compare_units("demo", *demo_clips(8.0 if args.quick else None), w2v_steps, out)
     beat = beat_clips(10.0 if args.quick else None)
     if beat is None:

@@ -20,14 +20,14 @@ BENCHES = sorted(p.name for p in (ROOT / "bench").glob("*.py"))
 TIMEOUT_S = 180  # each --quick run takes 1-15 s; the limit only stops a hang
 
 
-def _run(bench: str, shared: Path, tmp_path: Path) -> tuple[dict, str]:
+def _run(bench: str, shared: Path, tmp_path: Path, *extra: str) -> tuple[dict, str]:
     from prefect.settings import PREFECT_API_URL
 
     env = dict(os.environ, GESTUREDB_SHARED=str(shared), PREFECT_HOME=str(tmp_path / "prefect"),
                PREFECT_SERVER_ANALYTICS_ENABLED="false", DO_NOT_TRACK="1", PREFECT_LOGGING_LEVEL="WARNING")
     if PREFECT_API_URL.value():  # the session's test server: a bench's flows need not start one of their own
         env["PREFECT_API_URL"] = PREFECT_API_URL.value()
-    proc = subprocess.run([sys.executable, str(ROOT / "bench" / bench), "--quick"], cwd=ROOT, env=env,
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / bench), "--quick", *extra], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=TIMEOUT_S)
     assert proc.returncode == 0, f"{bench} exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
     lines = proc.stdout.strip().splitlines()
@@ -67,7 +67,8 @@ def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path, prefect_harnes
 @pytest.mark.parametrize("bench", BENCHES)
 def test_bench_runs_tiny_without_shared(bench, tmp_path, prefect_harness):
     missing = tmp_path / "no-shared-here"
-    summary, out = _run(bench, missing, tmp_path)
+    # encoders.py: the throughput part reads nothing from ../shared and the run with it covers it
+    summary, out = _run(bench, missing, tmp_path, *(["--parts", "units"] if bench == "encoders.py" else []))
     if bench == "preview.py":  # the demo corpus's motion stands in for the shared fixture
         assert summary["motion"] == "demo" and summary["frames"] == 120
     if bench == "parse_bvh.py":  # the packaged BEAT skeleton stands in for the shared fixture

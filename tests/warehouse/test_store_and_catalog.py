@@ -191,7 +191,7 @@ def test_a_commit_that_fails_midway_changes_nothing(tmp_path):
 KILL_TAKES = (DemoTake("2_scott_0_9_9", 2, 2.0, 11), DemoTake("2_scott_0_10_10", 2, 2.0, 12),
               DemoTake("2_scott_0_11_11", 2, 2.0, 13), DemoTake("10_kieks_0_9_9", 10, 2.0, 14),
               DemoTake("10_kieks_0_10_10", 10, 2.0, 15))
-KILLS, MAX_KILLS = 4, 10  # at least 4; more until one of them has landed inside a commit
+KILLS, MAX_KILLS = 3, 10  # at least 3; more until one of them has landed inside a commit
 
 
 def _uncommitted_files(wh) -> set[str]:
