@@ -109,11 +109,6 @@ class Alignment:
     overlap: str  # the rule
     cut_s: float  # the take's stored length: n_frames / FPS
 
-    @property
-    def implied_fps(self) -> float:
-        """The frame rate at which the motion would last as long as the audio (a wrong Frame Time shows here)."""
-        return self.motion_s / self.source_frame_time / self.audio_s if self.audio_s > 0 else float("nan")
-
 
 @dataclass
 class ProcessedTake:

@@ -43,10 +43,6 @@ class JointMap:
         """Values per pose frame: a row-major 3x3 rotation matrix per joint."""
         return 9 * len(self.joints)
 
-    def source_of(self, joint: str) -> str:
-        """The dataset's name for an upper-body joint."""
-        return self.source_joints[self.joints.index(joint)]
-
 
 def _mirrored(spine: dict[str, str], right: dict[str, str], left_prefix: tuple[str, str]) -> dict[str, str]:
     """Spine joints, then the right arm and the left arm made from it by a name substitution."""
@@ -86,11 +82,3 @@ def joint_map(name: str | None) -> JointMap:
     except KeyError:
         raise ValueError(f"unknown joint map {name!r}; joint maps are {', '.join(JOINT_MAPS)}") from None
 
-
-def joint_map_for_width(pose_dim: int) -> JointMap:
-    """The one joint map whose poses are `pose_dim` wide (for arrays that carry no joint map name)."""
-    found = [m for m in JOINT_MAPS.values() if m.pose_dim == pose_dim]
-    if len(found) != 1:
-        raise ValueError(f"no single joint map has {pose_dim}-value poses "
-                         f"({', '.join(f'{m.name}: {m.pose_dim}' for m in JOINT_MAPS.values())})")
-    return found[0]
