@@ -38,8 +38,9 @@ from pipeline.datasets.take import IngestOptions, commit_id_for  # noqa: E402
 from pipeline.contract import PIPELINE_VERSION  # noqa: E402
 from pipeline.demo.corpus import DEMO_TAKES, DemoTake, write_demo_corpus  # noqa: E402
 from pipeline.formats.sources import discover_takes, sha256_file  # noqa: E402
-from warehouse.rows import skeleton_table, take_tables  # noqa: E402
-from warehouse.store import Warehouse  # noqa: E402
+from pipeline.contract import SAMPLE_RATE  # noqa: E402
+from warehouse.rows import joint_map_table, skeleton_table, take_tables  # noqa: E402
+from warehouse.store import TakeRows, Warehouse  # noqa: E402
 
 
 def _best(fn, repeats=3):
@@ -69,6 +70,63 @@ def _ingest_one(source, wh: Warehouse, options=IngestOptions()) -> dict[str, flo
     stages["tables_and_commit"] = time.perf_counter() - t0
     stages["total"] = sum(stages.values())
     return stages
+
+
+def _prepared(source, options=IngestOptions()) -> TakeRows:
+    """One take parsed into the rows the ingest flow commits."""
+    hashes = {r: (sha256_file(p) if p else None) for r, p in source.files.items()}
+    take = process_take(source, options)
+    commit = commit_id_for(hashes, options, PIPELINE_VERSION)
+    return TakeRows(take.name.speaker_id, take.name.take_id, commit,
+                    take_tables(take, hashes, commit, datetime.now(timezone.utc)),
+                    (take.skeleton.skeleton_id, skeleton_table(take.skeleton, take.name.take_id)),
+                    (take.joint_map.name, joint_map_table(take.joint_map)))
+
+
+def group_commit(sources, root: Path) -> dict[str, float]:
+    """Seconds per take to commit the same new takes one per transaction (the previous design) and all in one."""
+    rows = [_prepared(s) for s in sources]
+    out = {}
+    for name, groups in (("one_per_transaction", [[r] for r in rows]), ("one_group", [rows])):
+        wh = Warehouse(root / f"wh_group_{name}")
+        wh.commit_takes([_prepared(sources[0])])  # lake, tables and skeleton exist before the clock starts
+        t0 = time.perf_counter()
+        for group in groups:
+            wh.commit_takes(group)
+        out[name] = (time.perf_counter() - t0) / len(rows)
+        wh.close()
+    return out
+
+
+def audio_storage(samples: np.ndarray, root: Path) -> dict[str, float]:
+    """Bytes per second of audio and read ms per minute: int16 PCM in Parquet (as audio_pcm stores it, with
+    DuckDB's default and with zstd compression) against FLAC (libsndfile), the two candidates for the lake."""
+    import duckdb
+    import soundfile as sf
+
+    from warehouse.audio import _samples
+    from warehouse.rows import pcm_chunks
+
+    seconds = len(samples) / SAMPLE_RATE
+    chunks = pa.table({"chunk": pa.array(np.arange(len(pcm_chunks(samples)), dtype=np.int32)),
+                       "pcm": pcm_chunks(samples)})
+    out: dict[str, float] = {}
+    con = duckdb.connect()
+    con.register("chunks", chunks)
+    for codec in ("snappy", "zstd"):
+        path = root / f"audio_{codec}.parquet"
+        con.execute(f"COPY chunks TO '{path}' (FORMAT parquet, COMPRESSION {codec})")
+        read_s, _ = _best(lambda path=path: _samples(con.sql(f"SELECT pcm FROM '{path}' ORDER BY chunk")
+                                                     .to_arrow_table().column("pcm")), 5)
+        out[f"int16_parquet_{codec}_bytes_per_s"] = path.stat().st_size / seconds
+        out[f"int16_parquet_{codec}_read_ms_per_min"] = read_s * 1000 * 60 / seconds
+    flac = root / "audio.flac"
+    sf.write(flac, samples, SAMPLE_RATE, subtype="PCM_16", format="FLAC")
+    read_s, _ = _best(lambda: sf.read(flac, dtype="float32")[0], 5)
+    out["flac_bytes_per_s"] = flac.stat().st_size / seconds
+    out["flac_read_ms_per_min"] = read_s * 1000 * 60 / seconds
+    con.close()
+    return out
 
 
 def main() -> None:
@@ -117,6 +175,13 @@ def main() -> None:
         wh_one.close()
         wh_peer.close()
 
+        # Group commit against one transaction per take, on the same new takes.
+        group_n = 2 if args.quick else 8
+        write_demo_corpus(tmp / "group", tuple(DemoTake(f"2_scott_0_{20 + i}_{20 + i}", 2, args.frames / 120, 20 + i)
+                                               for i in range(group_n)))
+        commits = group_commit(discover_takes(tmp / "group"), tmp)
+        storage = audio_storage(process_take(source, IngestOptions()).audio.samples, tmp)
+
         from flows.ingest import run_ingest
 
         t0 = time.perf_counter()
@@ -136,6 +201,14 @@ def main() -> None:
     for k, v in stages.items():
         print(f"  {k:<36} {v * 1000:8.1f} ms")
     print(f"  peer (numpy.loadtxt motion parse)    {peer * 1000:8.1f} ms   ours is {peer / one_core:.2f}x faster")
+    print(f"commit of {group_n} new takes, per take:")
+    print(f"  one transaction per take (before)      {commits['one_per_transaction'] * 1000:8.1f} ms")
+    print(f"  one group commit (ingest flow now)     {commits['one_group'] * 1000:8.1f} ms   "
+          f"{commits['one_per_transaction'] / commits['one_group']:.1f}x faster")
+    print("audio in the lake, per second of audio / ms to read a minute:")
+    for form in ("int16_parquet_snappy", "int16_parquet_zstd", "flac"):
+        print(f"  {form:<28} {storage[form + '_bytes_per_s'] / 1000:6.1f} kB/s  "
+              f"{storage[form + '_read_ms_per_min']:6.2f} ms/min")
     print(f"demo corpus: {len(demo)} takes, {minutes:.2f} min of mocap, generated in {gen_s:.1f} s")
     print(f"  ingest flow (2 workers, incl. Prefect)  {flow_s:.2f} s = {minutes / flow_s:.2f} min of mocap per s")
     print(f"  sum of per-take task time               {in_task_s:.2f} s = {minutes / in_task_s:.2f} min/s per core")
@@ -147,7 +220,10 @@ def main() -> None:
         "goal_take_seconds": 0.5, "demo_minutes": round(minutes, 3), "demo_flow_seconds": round(flow_s, 3),
         "demo_mocap_minutes_per_second": round(minutes / flow_s, 3),
         "demo_mocap_minutes_per_task_second": round(minutes / in_task_s, 3),
-        "rerun_unchanged_seconds": round(rerun_s, 3)}))
+        "rerun_unchanged_seconds": round(rerun_s, 3),
+        "commit_seconds_per_take": {k: round(v, 4) for k, v in commits.items()},
+        "ratio_group_vs_one_per_transaction": round(commits["one_per_transaction"] / commits["one_group"], 2),
+        "audio_storage": {k: round(v, 2) for k, v in storage.items()}}))
 
 
 if __name__ == "__main__":

@@ -27,7 +27,12 @@ workers' start, which happens inside the flow), not the process's one-off Prefec
 are printed beside them. Last stdout line: one JSON object.
 
     .venv/bin/python bench/scale.py [--scales 1,10,50,100] [--dask-scales 1,10] [--steps 20]
-                                    [--repeats 5] [--load-repeats 3] [--keep DIR] [--quick]
+                                    [--repeats 5] [--load-repeats 3] [--keep DIR] [--quick] [--full-beat]
+
+--full-beat adds the scale of full BEAT, 76 h of one-minute takes (507x: 4,563 takes, about 18 GB of lake), and
+every run prints the projection of its largest scale to 76 h (ingest and maintain, grown by the exponent
+between its two largest scales). The derived rows of a copied scale are committed 64 (take, encoder) pairs
+per transaction: copying them is set-up, not a figure of the issue.
 
 --scales picks the scales (1x is always built: the others copy its encoders and rows). --dask-scales names
 the scales also ingested with dask-local:2; by default 1x and 10x only: on 2 cores dask-local:2 ingests about
@@ -103,6 +108,8 @@ QUERIES = {
 QUERY_GOAL_MS = 100.0
 SEARCH_SPEAKERS, SEARCH_SPLIT = [2], "train"
 THREADS, DASK = "threads", "dask-local:2"
+DERIVED_GROUP = 64  # (take, encoder) pairs per commit when derived rows are copied
+FULL_BEAT_HOURS = 76  # BEAT's size: 76 h of mocap (60 h English)
 # What the matching database reads, exported as they are for the plain-Parquet peer.
 PEER_TABLES = ("takes", "splits", "gesture_codes", "audio_units", "phase", "text_context", "code_signatures")
 
@@ -216,12 +223,18 @@ def copy_derived(base: BaseRows, wh: Warehouse, origin: dict[str, str]) -> dict:
         if sigs.num_rows:
             wh.write_global("code_signatures", eid, sigs)
     commits = rows = 0
-    for take in list_takes(wh):  # one transaction per (take, encoder), as the encode flow's tasks commit
+    group: list = []
+    for take in list_takes(wh):  # a group commit per DERIVED_GROUP (take, encoder) pairs: the copy is set-up
         for eid, tables in base.derived[origin[take.take_id]].items():
             out = {name: _retarget(t, take.take_id, take.commit_id) for name, t in tables.items()}
-            wh.commit_derived(take.speaker_id, take.take_id, eid, out)
-            commits += 1
+            group.append((take.speaker_id, take.take_id, eid, out))
             rows += sum(t.num_rows for t in out.values())
+            if len(group) == DERIVED_GROUP:
+                wh.commit_derived_many(group)
+                commits, group = commits + 1, []
+    if group:
+        wh.commit_derived_many(group)
+        commits += 1
     commit_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     compact(wh)  # as the encode flow ends
@@ -355,7 +368,7 @@ def _same_database(a: MatchingDatabase, b: MatchingDatabase) -> bool:
 
 def search_load(wh: Warehouse, folder: Path, repeats: int) -> dict:
     """Median load time of the matching database from the lake and from the plain-Parquet peer."""
-    loaded = load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT)
+    loaded = load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT, cache=False)
     ids = loaded.encoders.ids()
     t0 = time.perf_counter()
     export_parquet(wh, folder)
@@ -364,7 +377,7 @@ def search_load(wh: Warehouse, folder: Path, repeats: int) -> dict:
     same = _same_database(loaded.db, peer_load(folder, ids, n_codes, SEARCH_SPEAKERS, SEARCH_SPLIT))
     # The loads above warmed both (each load opens its own connection: only the OS file cache stays warm);
     # at 100x one load takes tens of seconds, so no further warm-up.
-    lake_s = _median_s(lambda: load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT), repeats, warm_up=False)
+    lake_s = _median_s(lambda: load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT, cache=False), repeats, warm_up=False)
     peer_s = _median_s(lambda: peer_load(folder, ids, n_codes, SEARCH_SPEAKERS, SEARCH_SPLIT), repeats,
                        warm_up=False)
     shutil.rmtree(folder)
@@ -424,7 +437,7 @@ def run_scale(scale: int, corpus: Path, tmp: Path, args: argparse.Namespace, bas
     out["query_ms_after_maintain"] = query_latencies(wh, args.repeats)
     # maintain has just written the files it merged, so they are in the OS cache already
     out["search_db"]["lake_seconds_after_maintain"] = round(_median_s(
-        lambda: load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT), args.load_repeats, warm_up=False), 4)
+        lambda: load_matching_database(wh, SEARCH_SPEAKERS, SEARCH_SPLIT, cache=False), args.load_repeats, warm_up=False), 4)
     if not args.keep:
         shutil.rmtree(src)
     return out, base, wh
@@ -458,6 +471,26 @@ def growth(results: dict[int, dict]) -> dict:
         for q in QUERIES:
             figures[f"query_{q}_{when}_ms"] = (ra[f"query_ms_{when}"][q], rb[f"query_ms_{when}"][q])
     return {"from": f"{a}x", "to": f"{b}x", "exponents": {k: exp(x, y) for k, (x, y) in figures.items()}}
+
+
+def projection(results: dict[int, dict], base_minutes: float) -> dict:
+    """Ingest and maintain of 76 h (full BEAT) from the largest scale run, grown by the exponent measured between
+    the two largest scales (linear when only one was run); the largest scale's own figure when it is 76 h."""
+    scales = sorted(results)
+    b = scales[-1]
+    minutes_b = base_minutes * b
+    target = FULL_BEAT_HOURS * 60
+    exps = growth(results).get("exponents", {}) if len(scales) > 1 else {}
+    out = {"from_scale": f"{b}x", "from_minutes": round(minutes_b, 1), "to_minutes": target}
+    for name, seconds, key in (("ingest_seconds", results[b]["ingest"][THREADS]["flow_seconds"],
+                                "ingest_threads_flow_seconds"),
+                               ("maintain_seconds", results[b]["maintain_seconds"], "maintain_seconds")):
+        e = exps.get(key) or 1.0
+        out[name] = round(seconds * (target / minutes_b) ** e, 1)
+        out[f"{name}_exponent"] = e
+    out["ingest_take_minutes_per_s"] = round(target / out["ingest_seconds"], 2)
+    out["pass_ingest_under_10_min"] = out["ingest_seconds"] < 600
+    return out
 
 
 def goals(results: dict[int, dict]) -> dict:
@@ -547,6 +580,11 @@ def print_report(results: dict[int, dict], summary: dict) -> None:
     print(f"goal: every query < 100 ms at 100x after maintain: worst "
           f"{g['queries_100x_after_maintain_under_100ms']['worst_ms']} ms "
           f"{_verdict(g['queries_100x_after_maintain_under_100ms']['pass'])}")
+    fb = summary["full_beat"]
+    print(f"full BEAT ({FULL_BEAT_HOURS} h) from {fb['from_scale']} ({fb['from_minutes']} min): ingest "
+          f"{fb['ingest_seconds']:.0f} s (exponent {fb['ingest_seconds_exponent']}) = "
+          f"{fb['ingest_take_minutes_per_s']} take-min/s, goal < 600 s {_verdict(fb['pass_ingest_under_10_min'])}; "
+          f"maintain {fb['maintain_seconds']:.0f} s (exponent {fb['maintain_seconds_exponent']})")
     if summary["growth"]:
         gr = summary["growth"]
         print(f"growth exponents {gr['from']} -> {gr['to']} (1 linear, < 1 better than linear):")
@@ -572,8 +610,13 @@ def main() -> None:
     ap.add_argument("--load-repeats", type=int, default=3, help="timed search-database loads (median)")
     ap.add_argument("--keep", type=Path, default=None, help="build in DIR and keep every warehouse there")
     ap.add_argument("--quick", action="store_true", help="tiny smoke run: 2 takes of 5 s at 1x and 2x, threads only")
+    ap.add_argument("--full-beat", action="store_true",
+                    help=f"add the scale of {FULL_BEAT_HOURS} h of mocap (full BEAT: about 4,560 one-minute takes)")
     args = ap.parse_args()
     corpus_takes: tuple[DemoTake, ...] = demo_takes()
+    if args.full_beat:
+        minutes_1x = sum(t.duration_s for t in corpus_takes) / 60
+        args.scales = sorted(set(args.scales) | {math.ceil(FULL_BEAT_HOURS * 60 / minutes_1x)})
     if args.quick:
         corpus_takes = demo_takes(2, 5.0)  # speaker 2's test take and a train take: the search has a window
         # no dask-local run: starting its cluster is most of a smoke run, and tests/warehouse/test_scale_out.py
@@ -616,7 +659,7 @@ def main() -> None:
         "dask_left_out": [s for s in args.scales if s not in args.dask_scales],
         "train_steps": args.steps, "cpus": os.cpu_count(),
         "per_scale": {f"{s}x": r for s, r in results.items()},
-        "goals": goals(results), "growth": growth(results),
+        "goals": goals(results), "growth": growth(results), "full_beat": projection(results, minutes),
         "total_seconds": round(time.perf_counter() - t_start, 1),
     }
     load_after = os.getloadavg()

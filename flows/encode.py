@@ -51,6 +51,9 @@ class EncodeOutcome:
     rows: int = 0
     seconds: float = 0.0
     message: str = ""
+    # the rows to store (status ok), until the flow's group commit takes them
+    tables: dict | None = field(default=None, repr=False)
+    speaker_id: int = 0
 
 
 @dataclass
@@ -75,15 +78,45 @@ class EncodeSummary:
       retries=1, retry_delay_seconds=0.5, retry_condition_fn=lambda t, r, s: isinstance(
           s.result(raise_on_failure=False), OSError))
 def encode_take(wh: Warehouse, enc: LoadedEncoder, take: TakeInfo) -> EncodeOutcome:
-    """Encode one take with one encoder and store the rows, unless they are already stored."""
+    """Encode one take with one encoder into its rows (the flow stores them, a group per transaction), unless
+    they are already stored."""
     t0 = time.perf_counter()
     eid, group = enc.encoder_id, enc.kind.group
     if wh.has_derived(enc.kind.tables, take.take_id, eid, take.commit_id):
         return EncodeOutcome(group, eid, take.take_id, "skipped", seconds=time.perf_counter() - t0)
     tables = encode_tables(wh, enc, take)
-    wh.commit_derived(take.speaker_id, take.take_id, eid, tables)  # all of the kind's tables at once
     n_rows = sum(t.num_rows for t in tables.values())
-    return EncodeOutcome(group, eid, take.take_id, "ok", n_rows, time.perf_counter() - t0)
+    return EncodeOutcome(group, eid, take.take_id, "ok", n_rows, time.perf_counter() - t0, tables=tables,
+                         speaker_id=take.speaker_id)
+
+
+@dataclass
+class EncodeGroup:
+    """Encoded (take, encoder) rows waiting for one transaction: up to `max_items` or what came in `max_wait_s`."""
+
+    wh: Warehouse
+    max_items: int = 32
+    max_wait_s: float = 5.0
+    pending: list[EncodeOutcome] = field(default_factory=list)
+    since: float = 0.0
+
+    def add(self, outcome: EncodeOutcome) -> list[EncodeOutcome]:
+        """Queue one; the group's outcomes when this one filled it."""
+        if not self.pending:
+            self.since = time.perf_counter()
+        self.pending.append(outcome)
+        if len(self.pending) >= self.max_items or time.perf_counter() - self.since >= self.max_wait_s:
+            return self.flush()
+        return []
+
+    def flush(self) -> list[EncodeOutcome]:
+        """Store every waiting encoder's rows, all of each kind's tables, in one transaction."""
+        group, self.pending = self.pending, []
+        if group:
+            self.wh.commit_derived_many([(o.speaker_id, o.take_id, o.encoder_id, o.tables) for o in group])
+        for o in group:
+            o.tables = None  # stored: the summary keeps counts only
+        return group
 
 
 @flow(name="encode", log_prints=False, task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 1))
@@ -105,17 +138,26 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
     jobs = [(enc, take) for enc in encoders for take in takes]
     futures = [encode_take.submit(wh, enc, take) for enc, take in jobs]
     index = dict(zip(futures, jobs))
-    for i, fut in enumerate(as_completed(futures), 1):
-        res = fut.result(raise_on_failure=False)
-        if isinstance(res, BaseException):
-            enc, take = index[fut]
-            res = EncodeOutcome(enc.kind.group, enc.encoder_id, take.take_id, "failed",
-                                message=f"{type(res).__name__}: {res}")
-        summary.outcomes.append(res)
-        if not quiet and res.status != "skipped":
-            detail = f"{res.rows} rows" if res.status == "ok" else res.message
-            print(f"[{i:>{len(str(len(futures)))}}/{len(futures)}] {res.status:<7} {res.group:<8} "
-                  f"{res.take_id:<24} {detail}  {res.seconds:.2f} s", file=sys.stderr, flush=True)
+    pending = EncodeGroup(wh)
+
+    def report(done: list[EncodeOutcome]) -> None:
+        for res in done:
+            summary.outcomes.append(res)
+            if not quiet and res.status != "skipped":
+                detail = f"{res.rows} rows" if res.status == "ok" else res.message
+                print(f"[{len(summary.outcomes):>{len(str(len(futures)))}}/{len(futures)}] {res.status:<7} "
+                      f"{res.group:<8} {res.take_id:<24} {detail}  {res.seconds:.2f} s", file=sys.stderr, flush=True)
+
+    try:
+        for fut in as_completed(futures):
+            res = fut.result(raise_on_failure=False)
+            if isinstance(res, BaseException):
+                enc, take = index[fut]
+                res = EncodeOutcome(enc.kind.group, enc.encoder_id, take.take_id, "failed",
+                                    message=f"{type(res).__name__}: {res}")
+            report(pending.add(res) if res.status == "ok" else [res])
+    finally:
+        report(pending.flush())
     if summary.count("ok"):
         compact(wh)
     summary.seconds = time.perf_counter() - t0

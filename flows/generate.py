@@ -8,6 +8,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,12 +20,11 @@ from pipeline.contract import (
     codes_for_seconds,
     frames_for_seconds,
 )
-from pipeline.datasets.take import Skeleton
 from pipeline.encoders.registry import EncoderInput
 from pipeline.search.options import RELEASED
 from pipeline.search.qpgesture import SearchOptions, SearchQuery, SearchResult, search
 from pipeline.search.ties import tie_summary
-from warehouse.models import LoadedEncoder, load_encoder
+from warehouse.models import EncoderRecord, LoadedEncoder, load_encoder
 from warehouse.search_db import (
     DatabaseEncoders,
     LoadedDatabase,
@@ -32,6 +32,9 @@ from warehouse.search_db import (
     load_matching_database,
 )
 from warehouse.store import Warehouse
+
+if TYPE_CHECKING:  # pipeline.datasets imports scipy.signal (a second): only the annotations name it here
+    from pipeline.datasets.take import Skeleton
 
 MIN_QUERY_S = 0.5
 
@@ -45,11 +48,82 @@ class QueryEncoders:
     gesture: LoadedEncoder
 
     @classmethod
-    def for_database(cls, wh: Warehouse, enc: DatabaseEncoders) -> QueryEncoders:
-        """Load exactly the encoders the database was built with."""
-        return cls(load_encoder(wh, "audio", enc.audio.encoder_id),
-                   load_encoder(wh, "text", enc.text.encoder_id) if enc.text else None,
+    def for_database(cls, wh: Warehouse, enc: DatabaseEncoders, speakers: list[int] | None = None) -> QueryEncoders:
+        """Load exactly the encoders the database was built with.
+
+        The text encoder's model loads only when a query needs it: the contexts that the warehouse's
+        text_context rows of this encoder already hold (of `speakers`, or of every speaker) take their stored
+        embedding, and the model (sentence-transformers: seconds to import and load) runs only on the others."""
+        from pipeline.encoders.registry import encoder_kind
+
+        text = None
+        if enc.text is not None:
+            text = LoadedEncoder(encoder_kind(enc.text.kind), enc.text, StoredTextContexts(wh, enc.text, speakers))
+        return cls(load_encoder(wh, "audio", enc.audio.encoder_id), text,
                    load_encoder(wh, "gesture", enc.gesture.encoder_id))
+
+
+class StoredTextContexts:
+    """A text encoder's model for queries: embeddings of contexts already in text_context come from there.
+
+    The text kind's `encode` calls `model.encode(texts)`; this answers from the warehouse's rows of the same
+    encoder (the same model and weights, so the same embedding), and loads the real model only for texts
+    it has no row for. Any other attribute is the real model's."""
+
+    def __init__(self, wh: Warehouse, record: EncoderRecord, speakers: list[int] | None):
+        self._wh, self._record, self._speakers = wh, record, speakers
+        self._model = None
+        self.reused = self.embedded = 0  # unique texts answered from the warehouse / by the model
+
+    def model(self):
+        """The real model, loaded on first use."""
+        if self._model is None:
+            self._model = load_encoder(self._wh, "text", self._record.encoder_id).model
+        return self._model
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self.model(), name)
+
+    def encode(self, texts: list[str], *args, **kwargs) -> np.ndarray:
+        texts = list(texts)
+        if not texts:
+            return self.model().encode(texts, *args, **kwargs)
+        unique, inverse = np.unique(np.asarray(texts, dtype=object), return_inverse=True)
+        found = stored_text_embeddings(self._wh, self._record.encoder_id, unique.tolist(), self._speakers)
+        have = np.array([t in found for t in unique.tolist()], bool)
+        self.reused, self.embedded = int(have.sum()), int((~have).sum())
+        if have.all():
+            return np.stack([found[t] for t in unique.tolist()])[inverse.reshape(-1)]
+        fresh = np.asarray(self.model().encode(unique[~have].tolist(), *args, **kwargs), np.float32)
+        out = np.empty((len(unique), fresh.shape[1]), np.float32)
+        out[~have] = fresh
+        if have.any():
+            out[have] = np.stack([found[t] for t in unique[have].tolist()])
+        return out[inverse.reshape(-1)]
+
+
+def stored_text_embeddings(wh: Warehouse, encoder_id: str, texts: list[str],
+                           speakers: list[int] | None = None) -> dict[str, np.ndarray]:
+    """text -> its stored embedding, for the texts that text_context holds for this encoder (of `speakers`)."""
+    from warehouse.catalog import reader
+    from warehouse.location import sql_quote
+
+    if not texts:
+        return {}
+    # literals, not parameters: DuckLake prunes files only on literal filters
+    listed = ", ".join("'" + sql_quote(t) + "'" for t in texts)
+    where = f"encoder_id = '{sql_quote(encoder_id)}' AND text IN ({listed})"
+    if speakers:
+        where += f" AND speaker_id IN ({', '.join(str(int(s)) for s in speakers)})"
+    got = reader(wh).sql(f"SELECT text, any_value(embedding) AS embedding FROM text_context WHERE {where} "
+                         "GROUP BY text").to_arrow_table()
+    if got.num_rows == 0:
+        return {}
+    emb = got.column("embedding").combine_chunks()
+    values = np.asarray(emb.flatten().to_numpy(), np.float32).reshape(got.num_rows, -1)
+    return dict(zip(got.column("text").to_pylist(), values))
 
 
 def _run(enc: LoadedEncoder, item: EncoderInput, table: str):
@@ -178,7 +252,7 @@ def generate(warehouse: str | Path, request: GenerateRequest, quiet: bool = Fals
     t0 = time.perf_counter()
     enc = choose_encoders(wh, r.encoder_ids, use_text=r.textgrid is not None)
     loaded = load_matching_database(wh, [r.speaker], r.split, enc)
-    models = QueryEncoders.for_database(wh, enc)
+    models = QueryEncoders.for_database(wh, enc, [r.speaker])
     load_s = time.perf_counter() - t0
     audio = load_audio(r.audio).samples
     words = word_intervals(read_textgrid(r.textgrid)) if r.textgrid else None

@@ -1,4 +1,4 @@
-"""Prefect flow `ingest`: one mapped task per take, committing each take atomically to the warehouse."""
+"""Prefect flow `ingest`: one mapped task per take parses it; the flow commits whole takes, a group per transaction."""
 from __future__ import annotations
 
 import os
@@ -19,12 +19,13 @@ from pipeline.contract import PIPELINE_VERSION
 from pipeline.datasets import recipe as dataset_recipe
 from pipeline.datasets.take import IngestOptions, commit_id_for
 from pipeline.errors import InputError
-from pipeline.formats.sources import TakeSource, sha256_file
+from pipeline.formats.sources import TakeSource, sha256_file, source_hashes
 from warehouse.catalog import build_catalog
 from warehouse.maintenance import compact, maintain
 from warehouse.rows import error_table, joint_map_table, skeleton_table, take_tables
 from warehouse.runs import record_run
-from warehouse.store import Warehouse
+from warehouse.audio import has_audio
+from warehouse.store import TakeRows, Warehouse
 
 
 @dataclass
@@ -71,13 +72,23 @@ def _error_rows(source: TakeSource, exc: BaseException, severity: str, attempt: 
              "pipeline_version": PIPELINE_VERSION, "at": datetime.now(timezone.utc)}]
 
 
+@dataclass
+class PreparedTake:
+    """A take read and turned into rows by its task, waiting in the flow for its group commit."""
+
+    outcome: TakeOutcome
+    rows: TakeRows
+
+
 @task(name="ingest-take", task_run_name="ingest-{source.take_id}", retries=2, retry_delay_seconds=0.5,
       retry_condition_fn=_retry_on_io, cache_policy=NO_CACHE)
 def ingest_take(source: TakeSource, wh: Warehouse, options: IngestOptions,
-                committed: dict[str, str], failed_before: dict[str, str], dataset: str = "beat") -> TakeOutcome:
-    """Parse one take and commit it, or record why it failed; skip it when its sources are unchanged."""
+                committed: dict[str, str], failed_before: dict[str, str],
+                dataset: str = "beat", stats: dict[str, str] | None = None) -> TakeOutcome | PreparedTake:
+    """Parse one take into its rows (the flow commits them, a group at a time), or record why it failed; skip
+    it when its sources are unchanged (files whose path, size and mtime match the last ingest are not hashed)."""
     t0 = time.perf_counter()
-    hashes = {role: (sha256_file(p) if p is not None else None) for role, p in source.files.items()}
+    hashes, source_stat = source_hashes(source, (stats or {}).get(source.take_id))
     commit_id = commit_id_for(hashes, options, PIPELINE_VERSION, dataset)
     if committed.get(source.take_id) == commit_id:
         return TakeOutcome(source.take_id, "skipped", "unchanged", seconds=time.perf_counter() - t0)
@@ -90,17 +101,16 @@ def ingest_take(source: TakeSource, wh: Warehouse, options: IngestOptions,
     except InputError as exc:
         wh.record_errors(speaker, source.take_id, error_table(_error_rows(source, exc, "error", commit_id)))
         return TakeOutcome(source.take_id, "failed", str(exc), seconds=time.perf_counter() - t0)
-    tables = take_tables(take, hashes, commit_id, datetime.now(timezone.utc))
-    skeleton = (take.skeleton.skeleton_id, skeleton_table(take.skeleton, source.take_id))
-    wh.commit_take(speaker, source.take_id, commit_id, tables, skeleton,
-                   (take.joint_map.name, joint_map_table(take.joint_map)))
-    if take.warnings:
-        rows = [r for w in take.warnings for r in _error_rows(source, Warning(w.message), "warning", commit_id,
+    tables = take_tables(take, hashes, commit_id, datetime.now(timezone.utc), source_stat)
+    warnings = [r for w in take.warnings for r in _error_rows(source, Warning(w.message), "warning", commit_id,
                                                               file=w.file, stage=w.stage, message=w.message)]
-        wh.record_errors(speaker, source.take_id, error_table(rows))
-    return TakeOutcome(source.take_id, "ok", "; ".join(w.message for w in take.warnings),
-                       source_frames=take.source_frames, n_frames=take.n_frames,
-                       seconds=time.perf_counter() - t0, warnings=len(take.warnings))
+    rows = TakeRows(speaker, source.take_id, commit_id, tables,
+                    (take.skeleton.skeleton_id, skeleton_table(take.skeleton, source.take_id)),
+                    (take.joint_map.name, joint_map_table(take.joint_map)),
+                    error_table(warnings) if warnings else None)
+    return PreparedTake(TakeOutcome(source.take_id, "ok", "; ".join(w.message for w in take.warnings),
+                                    source_frames=take.source_frames, n_frames=take.n_frames,
+                                    seconds=time.perf_counter() - t0, warnings=len(take.warnings)), rows)
 
 
 def _failed_before(wh: Warehouse) -> dict[str, str]:
@@ -113,18 +123,85 @@ def _failed_before(wh: Warehouse) -> dict[str, str]:
     return latest
 
 
-def _collect(futures: list, sources: list[TakeSource], wh: Warehouse, quiet: bool) -> list[TakeOutcome]:
-    """Every take's outcome as its task finishes, with a progress line; a task that raised is recorded."""
+@dataclass
+class GroupCommit:
+    """Takes waiting for their commit: one transaction for up to `max_takes` or `max_bytes` of rows, or for
+    what arrived in `max_wait_s`, so that commits cost per group what they used to cost per take. Groups
+    start at one take and double up to `max_takes`, so the first take lands (and says so) at once."""
+
+    wh: Warehouse
+    quiet: bool
+    total: int
+    max_takes: int = 32
+    max_bytes: int = 256 << 20
+    max_wait_s: float = 5.0
+    pending: list[PreparedTake] = field(default_factory=list)
+    done: int = 0
+    since: float = 0.0
+    target: int = 1  # takes in the next group: 1, 2, 4, ... max_takes
+
+    def add(self, prepared: PreparedTake) -> list[TakeOutcome]:
+        """Queue one take; the outcomes of a group when this take completed it."""
+        if not self.pending:
+            self.since = time.perf_counter()
+        self.pending.append(prepared)
+        full = (len(self.pending) >= self.target or sum(p.rows.nbytes for p in self.pending) >= self.max_bytes
+                or time.perf_counter() - self.since >= self.max_wait_s)
+        return self.flush() if full else []
+
+    def flush(self) -> list[TakeOutcome]:
+        """Commit what waits (whole takes, one transaction) and print each take's progress line."""
+        if not self.pending:
+            return []
+        group, self.pending = self.pending, []
+        self.target = min(self.max_takes, 2 * self.target)
+        try:
+            self.wh.commit_takes([p.rows for p in group])
+        except Exception:  # noqa: BLE001 - one take's rows must not cost the others theirs: each alone
+            if len(group) == 1:
+                raise
+            for p in group:
+                self._commit_alone(p)
+        for p in group:
+            self.report(p.outcome)
+        return [p.outcome for p in group]
+
+    def _commit_alone(self, p: PreparedTake) -> None:
+        try:
+            self.wh.commit_takes([p.rows])
+        except Exception as exc:  # noqa: BLE001 - recorded as the take's failure, as a failed task is
+            self.wh.record_errors(p.rows.speaker_id, p.rows.take_id, error_table([{
+                "take_id": p.rows.take_id, "file": "", "stage": "io", "error_class": type(exc).__name__,
+                "message": str(exc), "severity": "error", "attempt_commit_id": None,
+                "pipeline_version": PIPELINE_VERSION, "at": datetime.now(timezone.utc)}]))
+            p.outcome = TakeOutcome(p.rows.take_id, "failed", f"{type(exc).__name__}: {exc}", seconds=p.outcome.seconds)
+
+    def report(self, outcome: TakeOutcome) -> None:
+        self.done += 1
+        if not self.quiet:
+            print(_progress_line(self.done, self.total, outcome), file=sys.stderr, flush=True)
+
+
+def _collect(futures: list, sources: list[TakeSource], wh: Warehouse, quiet: bool,
+             commit_takes: int = 32) -> list[TakeOutcome]:
+    """Every take's outcome as its task finishes, committing parsed takes in groups while the others parse;
+    a task that raised is recorded."""
     by_future, outcomes = dict(zip(futures, sources)), []
-    for i, fut in enumerate(as_completed(futures), 1):
-        result = fut.result(raise_on_failure=False)
-        if isinstance(result, BaseException):
-            src = by_future[fut]
-            wh.record_errors(src.speaker_id, src.take_id, error_table(_error_rows(src, result, "error", None)))
-            result = TakeOutcome(src.take_id, "failed", f"{type(result).__name__}: {result}")
-        outcomes.append(result)
-        if not quiet:
-            print(_progress_line(i, len(futures), result), file=sys.stderr, flush=True)
+    group = GroupCommit(wh, quiet, len(futures), max_takes=commit_takes)
+    try:
+        for fut in as_completed(futures):
+            result = fut.result(raise_on_failure=False)
+            if isinstance(result, PreparedTake):
+                outcomes += group.add(result)
+                continue
+            if isinstance(result, BaseException):
+                src = by_future[fut]
+                wh.record_errors(src.speaker_id, src.take_id, error_table(_error_rows(src, result, "error", None)))
+                result = TakeOutcome(src.take_id, "failed", f"{type(result).__name__}: {result}")
+            outcomes.append(result)
+            group.report(result)
+    finally:
+        outcomes += group.flush()  # what was parsed before an interrupt still lands, whole takes only
     return outcomes
 
 
@@ -139,7 +216,7 @@ def _progress_line(i: int, n: int, o: TakeOutcome) -> str:
 def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split_rule: str | None = None,
            rotation_convention: str = "physical", retry_failed: bool = False,
            maintain_keep_days: float | None = None, quiet: bool = False, dataset: str = "beat",
-           overlap: str = "trim", smplx_model: str | None = None) -> IngestSummary:
+           overlap: str = "trim", smplx_model: str | None = None, commit_takes: int = 32) -> IngestSummary:
     """Ingest every take of a dataset folder (`dataset`: its recipe) into the warehouse, skipping unchanged takes.
 
     A run that changed something ends by compacting what it wrote, and with `maintain_keep_days` also
@@ -157,10 +234,14 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
         raise ValueError(f"warehouse {wh.root} holds {', '.join(others)} takes; ingest {rec.name} into a "
                          f"warehouse of its own")
     committed = wh.committed_commits()
+    # takes stored by a gesturedb that kept only their audio's path: read again (same commit id) for their samples
+    for take_id in set(committed) - has_audio(wh.connection()):
+        del committed[take_id]
     failed_before = {} if retry_failed else _failed_before(wh)
     futures = list(ingest_take.map(sources, unmapped(wh), unmapped(options), unmapped(committed),
-                                   unmapped(failed_before), unmapped(rec.name))) if sources else []
-    summary.outcomes = _collect(futures, sources, wh, quiet)
+                                   unmapped(failed_before), unmapped(rec.name),
+                                   unmapped(wh.source_stats()))) if sources else []
+    summary.outcomes = _collect(futures, sources, wh, quiet, commit_takes)
     summary.outcomes.sort(key=lambda o: o.take_id)
     if summary.count("ok") or summary.count("failed"):
         compact(wh)  # readers of the views stay fast without anyone running maintain

@@ -87,7 +87,8 @@ def describe_task_runner() -> str:
 def workers_reach_this_prefect(spec: RunnerSpec) -> Iterator[None]:
     """Local Dask workers report to this process's Prefect API instead of each starting a server of its own.
 
-    Without PREFECT_API_URL, Prefect runs a temporary server for the process. Tasks reach the workers with
+    With no PREFECT_API_URL (neither set nor the shared server of flows/server.py, which `flow_settings`
+    puts there and in the environment), Prefect runs a temporary server for the process. Tasks reach the workers with
     the settings of the flow run, so the server's URL goes into those settings (and the environment the
     worker processes inherit) while the flow runs. Workers on other machines (`dask://`) need a
     PREFECT_API_URL that reaches a shared server.

@@ -23,6 +23,8 @@ AUDIO_HOP = 160  # samples between vq-wav2vec steps: 100 Hz
 AUDIO_RECEPTIVE_FIELD = 465  # samples seen by one vq-wav2vec step
 AUDIO_GROUPS = 2  # quantiser groups per step
 UNITS_PER_GROUP = 320  # vocabulary of each group
+AUDIO_CHUNK_SAMPLES = 4 * SAMPLE_RATE  # samples per stored row of a take's audio (audio_pcm): one 4 s window
+PCM_SCALE = 32768  # int16 PCM <-> float: soundfile's scale, so 16-bit sources round-trip exactly
 
 # The 4 s search window
 WINDOW_SECONDS = 4

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import pyarrow as pa
 
-from pipeline.contract import PHASE_CHANNELS, POSE_DIM, TEXT_DIM
+from pipeline.contract import AUDIO_CHUNK_SAMPLES, PHASE_CHANNELS, POSE_DIM, TEXT_DIM
 
 
 @dataclass(frozen=True)
@@ -40,8 +40,9 @@ class TableSpec:
 
 _ts = pa.timestamp("us", tz="UTC")
 
-TAKES = TableSpec("takes", 2, "One row per committed take: identity, timing and source fingerprints (v2: the "
-                  "dataset, its joint map, the alignment of motion, audio and words, and the overlap rule).", (
+TAKES = TableSpec("takes", 3, "One row per committed take: identity, timing and source fingerprints (v2: the "
+                  "dataset, its joint map, the alignment of motion, audio and words, and the overlap rule; v3: "
+                  "the source files' stat record).", (
     ("take_id", pa.string(), "take name: BEAT's 2_scott_0_1_1, GENEA's trn_2023_v0_000_main-agent, ZEGGS's file stem"),
     ("speaker_name", pa.string(), "speaker name (BEAT: from the take name; GENEA: ID_<n>; ZEGGS: zeggs)"),
     ("recording_type", pa.int8(), "BEAT: 0/1 English speech/conversation, 2/3 Chinese, 4/5 Spanish, 6/7 Japanese"),
@@ -62,7 +63,7 @@ TAKES = TableSpec("takes", 2, "One row per committed take: identity, timing and 
     ("rotation_convention", pa.string(), "physical (channel-order Euler) or qpgesture (scipy ZXY on XYZ triples)"),
     ("split_rule", pa.string(), "beat or qpgesture (BEAT), csv (BEAT2), folders (GENEA 2023), style (ZEGGS)"),
     ("skeleton_id", pa.string(), "skeletons.skeleton_id of this take's hierarchy"),
-    ("bvh_path", pa.string(), "source motion path as given (BVH, or BEAT2's .npz)"),
+    ("bvh_path", pa.string(), "absolute path of the source motion file at ingest (BVH, or BEAT2's .npz)"),
     ("bvh_sha256", pa.string(), "sha256 of the motion file"),
     ("wav_sha256", pa.string(), "sha256 of the audio file"),
     ("textgrid_sha256", pa.string(), "sha256 of the words file (TextGrid or GENEA tsv), null without one"),
@@ -79,6 +80,8 @@ TAKES = TableSpec("takes", 2, "One row per committed take: identity, timing and 
     ("header_motion_s", pa.float64(), "header_frames x source_frame_time"),
     ("words_duration_s", pa.float64(), "end of the last word before the cut, null without words"),
     ("overlap", pa.string(), "rule that cut the take: trim, pad or refuse (README: Lengths that don't match)"),
+    ("source_stat", pa.string(), ("JSON {role: [absolute path, size, mtime_ns, sha256]} of the source files (v3): "
+                                  "a re-run skips hashing a file whose path, size and mtime are unchanged")),
 ))
 
 SPLITS = TableSpec("splits", 1, "Split membership as time ranges of takes (BEAT cuts some takes in halves).", (
@@ -114,9 +117,9 @@ POSES = TableSpec("poses", 2, "Upper-body rotation matrices at 60 fps, one row p
     ("commit_id", pa.string(), "take commit"),
 ))
 
-AUDIO = TableSpec("audio", 1, "Where each take's audio is and what it decodes to (samples stay in the source file).", (
+AUDIO = TableSpec("audio", 1, "What each take's audio file held and what it decodes to (the samples: audio_pcm).", (
     ("take_id", pa.string(), "take"),
-    ("source_path", pa.string(), "audio path as given"),
+    ("source_path", pa.string(), "absolute path of the audio file at ingest (never read again: audio_pcm holds it)"),
     ("sha256", pa.string(), "sha256 of the file"),
     ("source_format", pa.string(), "real container sniffed from bytes (WAV, MP3, ...)"),
     ("source_subtype", pa.string(), "sample encoding (PCM_16, PCM_24, FLOAT, ...)"),
@@ -125,6 +128,15 @@ AUDIO = TableSpec("audio", 1, "Where each take's audio is and what it decodes to
     ("sample_rate", pa.int32(), "decoded rate (16000)"),
     ("n_samples", pa.int64(), "decoded mono samples (readers cut or pad them to the take's n_frames, v2 takes)"),
     ("duration_s", pa.float64(), "n_samples / sample_rate"),
+    ("commit_id", pa.string(), "take commit"),
+))
+
+AUDIO_PCM = TableSpec("audio_pcm", 1, "Each take's decoded 16 kHz mono audio as int16 PCM, 4 s per row, versioned with "
+                      "the take: every reader of audio reads it here, never the source file.", (
+    ("take_id", pa.string(), "take"),
+    ("chunk", pa.int32(), f"row k holds samples {AUDIO_CHUNK_SAMPLES} * k .. {AUDIO_CHUNK_SAMPLES} * (k + 1) - 1"),
+    ("pcm", pa.binary(), ("int16 little-endian samples (value / 32768 is the decoded float; the last chunk is "
+                          "shorter); all of audio.n_samples, before the overlap rule's cut")),
     ("commit_id", pa.string(), "take commit"),
 ))
 
@@ -339,7 +351,7 @@ COMMIT_LOCK = TableSpec("commit_lock", 1, "One row that every commit replacing a
 DERIVED_TABLES = ("gesture_codes", "phase", "audio_units", "text_context")  # what encoders write
 
 TABLES: dict[str, TableSpec] = {t.name: t for t in
-                                (TAKES, SPLITS, SKELETONS, POSES, AUDIO, WORDS, ANNOTATIONS, JOINT_MAPS, INGEST_ERRORS,
+                                (TAKES, SPLITS, SKELETONS, POSES, AUDIO, AUDIO_PCM, WORDS, ANNOTATIONS, JOINT_MAPS, INGEST_ERRORS,
                                  ENCODERS, GESTURE_CODES, CODE_SIGNATURES, PHASE, PHASE_STATS, AUDIO_UNITS,
                                  AUDIO_UNIT_COUNTS, TEXT_CONTEXT, GENERATIONS, EVALUATIONS, RUNS, COMMIT_LOCK)}
 # the per-take summaries of derived tables, written by the warehouse with their source table

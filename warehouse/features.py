@@ -6,10 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.contract import FPS, FRAMES_PER_CODE, SAMPLE_RATE, frame_to_sample
+from pipeline.contract import FPS, FRAMES_PER_CODE, frame_to_sample
 from pipeline.datasets.take import Skeleton
 from pipeline.encoders.registry import EncoderInput, TrainingSet
-from pipeline.formats.audio import load_audio
 from pipeline.motion.joint_maps import joint_map
 from warehouse.store import Warehouse
 
@@ -149,18 +148,16 @@ def fingerprint(segments: list[tuple[TakeInfo, int, int]], split: str) -> str:
 
 
 def take_audio(wh: Warehouse, take_id: str, snapshot: int | None = None) -> np.ndarray:
-    """A take's audio decoded to 16 kHz mono float32 from its source file (checked against its sha256)."""
-    from pipeline.formats.sources import sha256_file
+    """A take's audio, 16 kHz mono float32 from the lake (at a snapshot, or now), cut or padded as its take."""
+    from warehouse.audio import take_samples
 
     con = wh.connection()
-    rows = con.execute(f"SELECT source_path, sha256, n_frames, overlap FROM {at('audio', snapshot)} "
-                       f"JOIN {at('takes', snapshot)} USING (take_id) WHERE take_id = ?", [take_id]).fetchall()
+    rows = con.execute(f"SELECT n_frames, overlap FROM {at('takes', snapshot)} WHERE take_id = ?", [take_id]).fetchall()
     if not rows:
-        raise ValueError(f"take {take_id} has no audio row in {wh.root}")
-    path, sha, n_frames, overlap = rows[0]
-    if sha256_file(path) != sha:
-        raise ValueError(f"{path}: audio file changed since take {take_id} was ingested; run `gesturedb ingest`")
-    samples = load_audio(path, SAMPLE_RATE).samples
+        raise ValueError(f"take {take_id} is not in {wh.root}" + (f" at snapshot {snapshot}" if snapshot else ""))
+    n_frames, overlap = rows[0]
+    where = f"{wh.root}" + (f" snapshot {snapshot}" if snapshot is not None else "")
+    samples = take_samples(con, [take_id], snapshot, where)[take_id]
     if overlap is None:  # a take from before overlap rules: its audio as decoded
         return samples
     n = frame_to_sample(n_frames)  # the take's overlap rule cut its audio to its motion, or padded it with silence

@@ -62,7 +62,7 @@ def _sql_type(t: pa.DataType) -> str:
         return f"{_sql_type(t.value_type)}[]"
     if pa.types.is_timestamp(t):
         return "TIMESTAMPTZ" if t.tz else "TIMESTAMP"
-    simple = {pa.string(): "VARCHAR", pa.bool_(): "BOOLEAN", pa.int8(): "TINYINT", pa.int16(): "SMALLINT",
+    simple = {pa.string(): "VARCHAR", pa.binary(): "BLOB", pa.bool_(): "BOOLEAN", pa.int8(): "TINYINT", pa.int16(): "SMALLINT",
               pa.int32(): "INTEGER", pa.int64(): "BIGINT", pa.float32(): "FLOAT", pa.float64(): "DOUBLE"}
     return simple[t]
 
@@ -231,12 +231,15 @@ def apply_changes(con: duckdb.DuckDBPyConnection, changes: list[Replace], messag
         con.execute(f"CALL {ALIAS}.set_commit_message('gesturedb', ?, extra_info => ?)", [message, extra])
 
 
-def commit(con: duckdb.DuckDBPyConnection, changes: list[Replace], message: str | None = None,
-           run_id: str | None = None) -> int:
+def commit(con: duckdb.DuckDBPyConnection, changes: list[Replace] | Callable[[], list[Replace]],
+           message: str | None = None, run_id: str | None = None) -> int:
     """Apply every change in one transaction (retried on conflict); returns the new snapshot id.
 
-    The snapshot's commit message says what changed; its extra info names the flow run (the `runs` table)."""
-    with_retry(lambda: transaction(con, lambda: apply_changes(con, changes, message, run_id)))
+    `changes` may be a function that decides them inside the transaction (it reads what the transaction sees,
+    and decides again on a retry). The snapshot's commit message says what changed; its extra info names the
+    flow run (the `runs` table)."""
+    decide = changes if callable(changes) else (lambda: changes)
+    with_retry(lambda: transaction(con, lambda: apply_changes(con, decide(), message, run_id)))
     return int(con.execute(f"FROM {ALIAS}.last_committed_snapshot()").fetchone()[0])  # ours, not a later one
 
 

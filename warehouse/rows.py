@@ -1,6 +1,7 @@
 """Build the Arrow tables of one take commit from a processed take, column by column."""
 from __future__ import annotations
 
+import os
 from datetime import datetime
 from typing import TYPE_CHECKING
 
@@ -8,7 +9,9 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.contract import (
+    AUDIO_CHUNK_SAMPLES,
     FRAMES_PER_CODE,
+    PCM_SCALE,
     PHASE_CHANNELS,
     PIPELINE_VERSION,
     TEXT_DIM,
@@ -38,6 +41,19 @@ def _rows_of(flat: pa.Array, width: int) -> pa.ListArray:
     return pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32) * width), flat)
 
 
+def pcm_chunks(samples: np.ndarray) -> pa.BinaryArray:
+    """Float samples as int16 little-endian PCM, AUDIO_CHUNK_SAMPLES per value (the last one shorter)."""
+    pcm = np.clip(np.rint(np.asarray(samples, np.float32) * PCM_SCALE), -PCM_SCALE, PCM_SCALE - 1).astype("<i2")
+    n = len(pcm)
+    bounds = np.minimum(np.arange(0, n + AUDIO_CHUNK_SAMPLES, AUDIO_CHUNK_SAMPLES), n)
+    if n and bounds[-2] == n:  # n a multiple of the chunk: no empty last chunk
+        bounds = bounds[:-1]
+    if not n:
+        bounds = np.zeros(1, np.int64)
+    offsets = pa.py_buffer((bounds * 2).astype(np.int32).tobytes())
+    return pa.BinaryArray.from_buffers(pa.binary(), len(bounds) - 1, [None, offsets, pa.py_buffer(pcm.tobytes())])
+
+
 def joint_map_table(joint_map: JointMap) -> pa.Table:
     """joint_maps rows of one joint map: one per joint."""
     n = joint_map.n_joints
@@ -47,11 +63,12 @@ def joint_map_table(joint_map: JointMap) -> pa.Table:
 
 
 def take_tables(take: ProcessedTake, hashes: dict[str, str | None], commit_id: str,
-                ingested_at: datetime) -> dict[str, pa.Table]:
+                ingested_at: datetime, source_stat: str | None = None) -> dict[str, pa.Table]:
     """The per-take tables (takes, splits, poses, audio, words, annotations) of one commit."""
     name, tid, al = take.name, take.name.take_id, take.alignment
     n = take.n_frames
     flat = pa.array(np.ascontiguousarray(take.rotmat_60fps, np.float32).ravel(), pa.float32())
+    chunks = pcm_chunks(take.audio.samples)
     tables = {
         "takes": _table("takes", {
             "take_id": [tid], "speaker_name": [name.speaker_name], "recording_type": [name.recording_type],
@@ -64,14 +81,15 @@ def take_tables(take: ProcessedTake, hashes: dict[str, str | None], commit_id: s
             "audio_mismatch": [abs(take.audio_motion_diff_s) > MISMATCH_LIMIT_S],
             "rotation_convention": [take.options.rotation_convention],
             "split_rule": [take.options.split_rule], "skeleton_id": [take.skeleton.skeleton_id],
-            "bvh_path": [str(take.source.path("bvh") or take.source.path("motion"))],
+            "bvh_path": [os.path.abspath(take.source.path("bvh") or take.source.path("motion"))],
             "bvh_sha256": [hashes.get("bvh") or hashes.get("motion")],
             "wav_sha256": [hashes.get("wav")], "textgrid_sha256": [hashes.get("textgrid") or hashes.get("words")],
             "semantic_sha256": [hashes.get("semantic")], "emotion_sha256": [hashes.get("emotion")],
             "pipeline_version": [PIPELINE_VERSION], "commit_id": [commit_id], "ingested_at": [ingested_at],
             "dataset": [name.dataset], "joint_map": [take.joint_map.name], "has_positions": [take.has_positions],
             "source_frame_time": [al.source_frame_time], "motion_s": [al.motion_s],
-            "header_motion_s": [al.header_motion_s], "words_duration_s": [al.words_s], "overlap": [al.overlap]}),
+            "header_motion_s": [al.header_motion_s], "words_duration_s": [al.words_s], "overlap": [al.overlap],
+            "source_stat": [source_stat]}),
         "splits": _table("splits", {
             "take_id": _repeat(tid, len(take.splits)), "split": [s.split for s in take.splits],
             "start_s": [s.start_s for s in take.splits], "end_s": [s.end_s for s in take.splits],
@@ -83,12 +101,15 @@ def take_tables(take: ProcessedTake, hashes: dict[str, str | None], commit_id: s
             "rotmat": _rows_of(flat, take.joint_map.pose_dim),
             "commit_id": _repeat(commit_id, n)}),
         "audio": _table("audio", {
-            "take_id": [tid], "source_path": [str(take.source.path("wav"))], "sha256": [hashes.get("wav")],
+            "take_id": [tid], "source_path": [os.path.abspath(take.source.path("wav"))], "sha256": [hashes.get("wav")],
             "source_format": [take.audio.source_format], "source_subtype": [take.audio.source_subtype],
             "source_sample_rate": [take.audio.source_sample_rate],
             "source_channels": [take.audio.source_channels], "sample_rate": [take.audio.sample_rate],
             "n_samples": [int(take.audio.samples.shape[0])], "duration_s": [take.audio.duration_s],
             "commit_id": [commit_id]}),
+        "audio_pcm": _table("audio_pcm", {
+            "take_id": _repeat(tid, len(chunks)), "chunk": np.arange(len(chunks), dtype=np.int32), "pcm": chunks,
+            "commit_id": _repeat(commit_id, len(chunks))}),
         "words": _table("words", {
             "take_id": _repeat(tid, len(take.words)), "word_index": np.arange(len(take.words), dtype=np.int32),
             "word": take.words, "start_s": take.word_starts, "end_s": take.word_ends,

@@ -7,15 +7,17 @@ transaction is a snapshot that can be read again later (`AT (VERSION => n)`).
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import duckdb
+import numpy as np
 import pyarrow as pa
 
 from schemas import TABLES, table_spec
 from schemas.tables import DERIVED_TABLES, SUMMARY_TABLES
 from warehouse.lake import Replace, commit, connect_lake
-from warehouse.location import LakeLocation, read_lake_file, write_lake_file
+from warehouse.location import LakeLocation, read_lake_file, sql_quote, write_lake_file
 from warehouse.summaries import summaries_of
 
 PER_TAKE_TABLES = tuple(n for n, t in TABLES.items() if t.per_take)
@@ -23,6 +25,34 @@ PER_TAKE_TABLES = tuple(n for n, t in TABLES.items() if t.per_take)
 GLOBAL_KEYS = {"encoders": "encoder_id", "code_signatures": "encoder_id", "generations": "generation_id",
                "evaluations": "evaluation_id", "skeletons": "skeleton_id", "runs": "run_id",
                "joint_maps": "joint_map"}
+
+
+@dataclass
+class TakeRows:
+    """One take's rows in every per-take table, ready to commit (a group commit holds several)."""
+
+    speaker_id: int
+    take_id: str
+    commit_id: str
+    tables: dict[str, pa.Table]
+    skeleton: tuple[str, pa.Table] | None = None  # (skeleton_id, skeletons rows)
+    joint_map: tuple[str, pa.Table] | None = None  # (name, joint_maps rows)
+    errors: pa.Table | None = None  # ingest_errors rows (warnings) that land with the take
+
+    @property
+    def nbytes(self) -> int:
+        """Arrow bytes of its rows (what a group's size is counted in)."""
+        return sum(t.nbytes for t in self.tables.values())
+
+
+def _concat(parts: list[pa.Table], empty: pa.Table) -> pa.Table:
+    """The rows of several takes as one table."""
+    full = [p for p in parts if p.num_rows]
+    return pa.concat_tables(full) if full else empty
+
+
+def _sql_list(values: list[str]) -> str:
+    return ", ".join(f"'{sql_quote(v)}'" for v in values)
 
 
 # One connection per thread and lake: opening one loads extensions and attaches (~0.2 s), and a DuckDB
@@ -105,49 +135,78 @@ class Warehouse:
             raise ValueError(f"table {name}: schema does not match schemas/{name} v{spec.version}:\n"
                              f"{table.schema.remove_metadata()}\nexpected\n{spec.schema.remove_metadata()}")
         if spec.partition:
-            table = table.append_column(spec.partition, pa.array([speaker_id] * table.num_rows, pa.int32()))
+            table = table.append_column(spec.partition, pa.array(np.full(table.num_rows, speaker_id or 0, np.int32))
+                                        if speaker_id is not None else pa.nulls(table.num_rows, pa.int32()))
         return table
 
     def commit_take(self, speaker_id: int, take_id: str, commit_id: str, tables: dict[str, pa.Table],
                     skeleton: tuple[str, pa.Table] | None = None, joint_map: tuple[str, pa.Table] | None = None) -> int:
-        """Replace one take's rows in every per-take table in one transaction; returns its snapshot.
+        """Replace one take's rows in every per-take table in one transaction; returns its snapshot."""
+        return self.commit_takes([TakeRows(speaker_id, take_id, commit_id, tables, skeleton, joint_map)])
 
-        Encoder rows made from the take's earlier sources are removed with them: `encode` makes them anew.
+    def commit_takes(self, takes: list[TakeRows]) -> int:
+        """Replace whole takes' rows in every per-take table, all in one transaction; returns its snapshot.
+
+        A group commit: one statement per table for the lot, and a DELETE only where a take was stored
+        before (decided inside the transaction), so a new take costs its INSERTs only. Encoder rows made
+        from a take's earlier sources are removed with them: `encode` makes them anew. A reader, or a process
+        killed mid-way, sees every take of the group or none of them.
         """
-        if "takes" not in tables:
-            raise ValueError("a take commit needs its takes row")
-        changes = [Replace(name, self._rows(name, tables[name], speaker_id) if name in tables
-                           else self._rows(name, table_spec(name).schema.empty_table(), speaker_id),
-                           "take_id = ?", (take_id,)) for name in PER_TAKE_TABLES]
-        changes += [Replace(name, self._rows(name, table_spec(name).schema.empty_table(), speaker_id),
-                            "take_id = ? AND take_commit_id <> ?", (take_id, commit_id))
-                    for name in (*DERIVED_TABLES, *SUMMARY_TABLES)]
-        if skeleton is not None and self._stores_skeleton(skeleton[0], take_id):
-            skeleton_id, rows = skeleton
-            # Content-addressed and stored once; its reference frame comes from the smallest take id that uses it
-            # (as that take's sources are now), so that a warehouse holds the same skeleton rows whatever order its
-            # takes were ingested in.
-            changes.insert(0, Replace("skeletons", self._rows("skeletons", rows, speaker_id),
-                                      "skeleton_id = ?", (skeleton_id,), exclusive=True,
-                                      unless=("skeletons", "skeleton_id = ? AND source_take_id < ?",
-                                              (skeleton_id, take_id))))
-        if joint_map is not None and not self._has_joint_map(joint_map[0]):
-            name, rows = joint_map  # a joint map is code, the same in every warehouse: stored once
-            changes.insert(0, Replace("joint_maps", self._rows("joint_maps", rows, None), "joint_map = ?", (name,),
-                                      exclusive=True, unless=("joint_maps", "joint_map = ?", (name,))))
-        return self._commit(changes, f"ingest {take_id} {commit_id}", create=True)
-
-    def _has_joint_map(self, name: str) -> bool:
+        if not takes:
+            raise ValueError("a group commit needs at least one take")
+        if len({t.take_id for t in takes}) != len(takes):
+            raise ValueError("a group commit holds each take once")
+        for t in takes:
+            if "takes" not in t.tables:
+                raise ValueError(f"take {t.take_id}: a take commit needs its takes row")
+        rows = {name: _concat([self._rows(name, t.tables[name], t.speaker_id) for t in takes if name in t.tables],
+                              self._rows(name, table_spec(name).schema.empty_table(), None))
+                for name in PER_TAKE_TABLES}
+        errors = [self._rows("ingest_errors", t.errors, t.speaker_id) for t in takes if t.errors is not None]
         con = self.connection(create=True)
-        return bool(con.execute("SELECT count(*) FROM joint_maps WHERE joint_map = ?", [name]).fetchone()[0])
 
-    def _stores_skeleton(self, skeleton_id: str, take_id: str) -> bool:
-        """Whether this take's commit (re)writes the skeleton: none stored yet, or stored from this take (its
-        sources changed) or a larger take id."""
-        con = self.connection(create=True)
-        stored = con.execute("SELECT min(source_take_id) FROM skeletons WHERE skeleton_id = ?",
-                             [skeleton_id]).fetchone()[0]
-        return stored is None or take_id <= stored
+        def decide() -> list[Replace]:
+            ids = _sql_list([t.take_id for t in takes])
+            stored = {r[0] for r in con.execute(f"SELECT take_id FROM takes WHERE take_id IN ({ids})").fetchall()}
+            again = [t for t in takes if t.take_id in stored]
+            # rows of a take live in per-take tables only beside its takes row, and encoder rows only for a take
+            # that was stored: a take that is not there yet has nothing to delete anywhere
+            where = f"take_id IN ({_sql_list([t.take_id for t in again])})" if again else None
+            changes = [Replace(name, rows[name], where) for name in PER_TAKE_TABLES]
+            if again:
+                stale = " OR ".join(f"(take_id = '{sql_quote(t.take_id)}' AND take_commit_id <> '{sql_quote(t.commit_id)}')"
+                                    for t in again)
+                empty = {name: self._rows(name, table_spec(name).schema.empty_table(), None) for name in
+                         (*DERIVED_TABLES, *SUMMARY_TABLES)}
+                changes += [Replace(name, empty[name], stale) for name in empty]
+            changes += [Replace("ingest_errors", e) for e in errors]
+            return self._shared_objects(con, takes) + changes
+
+        each = ", ".join(f"{t.take_id} {t.commit_id}" for t in takes)  # the snapshot names every take it holds
+        return commit(con, decide, f"ingest {each}" if len(takes) == 1 else f"ingest {len(takes)} takes: {each}",
+                      self.run_id)
+
+    def _shared_objects(self, con: duckdb.DuckDBPyConnection, takes: list[TakeRows]) -> list[Replace]:
+        """The skeletons and joint maps of a group that the lake does not hold yet (or holds from a larger take)."""
+        changes = []
+        skeletons: dict[str, TakeRows] = {}
+        for t in sorted((t for t in takes if t.skeleton is not None), key=lambda t: t.take_id):
+            skeletons.setdefault(t.skeleton[0], t)  # the smallest take id of the group that uses each skeleton
+        for skeleton_id, t in skeletons.items():
+            stored = con.execute("SELECT min(source_take_id) FROM skeletons WHERE skeleton_id = ?",
+                                 [skeleton_id]).fetchone()[0]
+            # Content-addressed and stored once; its reference frame comes from the smallest take id that uses
+            # it (as that take's sources are now), so that a warehouse holds the same skeleton rows whatever
+            # order its takes were ingested in.
+            if stored is None or t.take_id <= stored:
+                changes.append(Replace("skeletons", self._rows("skeletons", t.skeleton[1], t.speaker_id),
+                                       "skeleton_id = ?", (skeleton_id,), exclusive=True))
+        maps = {t.joint_map[0]: t.joint_map[1] for t in takes if t.joint_map is not None}
+        for name, map_rows in maps.items():  # a joint map is code, the same in every warehouse: stored once
+            if not con.execute("SELECT count(*) FROM joint_maps WHERE joint_map = ?", [name]).fetchone()[0]:
+                changes.append(Replace("joint_maps", self._rows("joint_maps", map_rows, None), "joint_map = ?",
+                                       (name,), exclusive=True))
+        return changes
 
     def record_errors(self, speaker_id: int, take_id: str, table: pa.Table) -> None:
         """Append ingest_errors rows of one take (history is never rewritten)."""
@@ -171,6 +230,22 @@ class Warehouse:
         changes = [Replace(name, self._rows(name, rows, speaker_id), "take_id = ? AND encoder_id = ?",
                            (take_id, encoder_id)) for name, rows in tables.items()]
         return self._commit(changes, f"encode {take_id} {encoder_id}")
+
+    def commit_derived_many(self, items: list[tuple[int, str, str, dict[str, pa.Table]]]) -> int:
+        """Store encoders' rows of many takes, (speaker_id, take_id, encoder_id, tables) each, in one
+        transaction: one DELETE and one INSERT per table for the lot."""
+        if not items:
+            raise ValueError("a group commit needs at least one take")
+        by_table: dict[str, list[pa.Table]] = {}
+        for speaker_id, _, _, tables in items:
+            for name in tables:
+                if table_spec(name).layout != "derived" or table_spec(name).summary_of:
+                    raise ValueError(f"{name} is not a derived table an encoder writes")
+            for name, rows in {**tables, **summaries_of(tables)}.items():
+                by_table.setdefault(name, []).append(self._rows(name, rows, speaker_id))
+        pairs = " OR ".join(f"(take_id = '{sql_quote(t)}' AND encoder_id = '{sql_quote(e)}')" for _, t, e, _ in items)
+        changes = [Replace(name, pa.concat_tables(parts), pairs) for name, parts in by_table.items()]
+        return self._commit(changes, f"encode {len(items)} takes")
 
     def backfill_summaries(self) -> int:
         """Summaries for derived rows stored before their summary table existed; returns the takes done."""
@@ -219,3 +294,10 @@ class Warehouse:
         """take_id -> commit_id of every committed take."""
         t = self.read("takes", ["take_id", "commit_id"])
         return dict(zip(t.column("take_id").to_pylist(), t.column("commit_id").to_pylist()))
+
+    def source_stats(self) -> dict[str, str]:
+        """take_id -> the stat record of its source files (takes v3), for takes that have one."""
+        t = self.read("takes", ["take_id", "source_stat"]) if self.exists() else None
+        if t is None or "source_stat" not in t.column_names:
+            return {}
+        return {k: v for k, v in zip(t.column("take_id").to_pylist(), t.column("source_stat").to_pylist()) if v}

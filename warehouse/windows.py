@@ -9,9 +9,8 @@ that codes and text contexts line up with the frames. `WindowReader` fetches fie
   * `stream(segment)`: the windows of one take range in order, each table streamed as Arrow record batches
     (`to_arrow_reader`), so memory stays at a few batches however long the take.
 
-Fields (per window of T frames): `poses` (T, 135) float32; `audio` (T / 60 * 16000,) float32, decoded from
-the take's source file range (resampled to 16 kHz as `pipeline.formats.audio.load_audio` does, zeros past
-the end of the file); `words` word ids per frame (T,) or per code (T / 8,) int64 from a `Vocabulary`; `text`
+Fields (per window of T frames): `poses` (T, 135) float32; `audio` (T / 60 * 16000,) float32, the take's
+samples in the lake (`audio_pcm`, as decoded at ingest; zeros past their end); `words` word ids per frame (T,) or per code (T / 8,) int64 from a `Vocabulary`; `text`
 (T / 8, 384) float32 text contexts; `codes` (T / 8,) int64 gesture codes; `phase` (T, 4, 8) float32, the
 PHASE_PARAMS of each frame. Every read sees the snapshot the index was built at (`AT (VERSION => n)`), on
 a read-only connection that each process and thread opens for itself: a DataLoader worker never uses its
@@ -24,16 +23,13 @@ import json
 import os
 import threading
 from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
-from math import gcd
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import ClassVar
 
 import duckdb
 import numpy as np
 import pyarrow as pa
-import soundfile as sf
-from scipy.signal import resample_poly
 
 from pipeline.contract import (
     FPS,
@@ -45,8 +41,7 @@ from pipeline.contract import (
     TEXT_DIM,
     frame_to_sample,
 )
-from pipeline.formats.audio import load_audio
-from pipeline.formats.sources import sha256_file
+from warehouse.audio import not_stored, range_samples, take_samples
 from warehouse.features import TakeInfo
 from warehouse.lake import ALIAS, check_snapshot, connect_lake, current_snapshot
 from warehouse.location import LakeLocation, sql_quote
@@ -57,8 +52,6 @@ FIELDS = ("poses", "audio", "words", "text", "codes", "phase")
 PHASE_PARAMS = ("phase", "frequency", "amplitude", "offset")  # the order of a phase window's second axis
 WORDS_PER = ("frame", "code")
 STREAM_BATCH_ROWS = 8192  # Arrow rows per record batch a stream pulls
-# libsndfile seeks these sample-exactly; compressed streams (MP3, Ogg) are decoded whole, once per take
-_SEEKABLE_FORMATS = frozenset({"WAV", "WAVEX", "RF64", "FLAC", "AIFF", "CAF", "AU", "W64"})
 
 
 @dataclass(frozen=True)
@@ -163,14 +156,6 @@ class Vocabulary:
 
 
 # --- the index ----------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class AudioSource:
-    """Where a take's samples are: its source file, as the `audio` table names it."""
-
-    path: str
-    sha256: str
-
-
 @dataclass
 class WindowIndex:
     """Every window of a split at one snapshot, and what reading its fields needs (picklable: no connection)."""
@@ -190,7 +175,6 @@ class WindowIndex:
     take: np.ndarray  # (W,) int64 take index of each window
     start: np.ndarray  # (W,) int64 first frame of each window
     segment: np.ndarray  # (W,) int64 segment of each window
-    audio: dict[int, AudioSource] = field(default_factory=dict)  # take index -> source, with the audio field
     vocabulary: Vocabulary | None = None
     pose_dim: int = POSE_DIM  # values per pose row: the takes' joint map's
 
@@ -276,7 +260,7 @@ def build_index(warehouse: Warehouse | str | Path, split: str = "train", speaker
         if "poses" in fields:
             index.pose_dim = _pose_dim(con, index)
         if "audio" in fields:
-            index.audio = _audio_sources(con, index)
+            _check_audio(con, index)
         if "words" in fields:
             index.vocabulary = (vocabulary if isinstance(vocabulary, Vocabulary)
                                 else Vocabulary.load(vocabulary) if vocabulary is not None
@@ -394,18 +378,17 @@ def _check_rows(con, index: WindowIndex, name: str, encoder_id: str) -> None:
                          f"`gesturedb encode --warehouse {index.root}`")
 
 
-def _audio_sources(con, index: WindowIndex) -> dict[int, AudioSource]:
-    rows = con.execute(f"SELECT take_id, source_path, sha256 FROM {_ref('audio', index.snapshot)} "
-                       f"WHERE take_id IN ({_in_list([t.take_id for t in index.takes])})").fetchall()
-    found = {r[0]: AudioSource(r[1], r[2]) for r in rows}
-    missing = [t.take_id for t in index.takes if t.take_id not in found]
+def _check_audio(con, index: WindowIndex) -> None:
+    """Every take of the index has its samples in the lake at the index's snapshot (else how to store them)."""
+    names = [t.take_id for t in index.takes]
+    try:
+        rows = con.execute(f"SELECT DISTINCT take_id FROM {_ref('audio_pcm', index.snapshot)} "
+                           f"WHERE take_id IN ({_in_list(names)})").fetchall()
+    except duckdb.CatalogException:  # a snapshot from before the lake held audio
+        rows = []
+    missing = sorted(set(names) - {r[0] for r in rows})
     if missing:
-        raise ValueError(f"takes {', '.join(missing[:3])} have no audio row in {index.root}; run `gesturedb ingest`")
-    gone = [s.path for s in found.values() if not Path(s.path).is_file()]
-    if gone:
-        raise FileNotFoundError(f"audio source {gone[0]} (of {len(gone)} takes) is missing: the warehouse keeps "
-                                "only where each take's audio is; restore the file or ingest again")
-    return {i: found[t.take_id] for i, t in enumerate(index.takes)}
+        raise not_stored(missing, f"{index.root} snapshot {index.snapshot}")
 
 
 def _split_vocabulary(con, index: WindowIndex) -> Vocabulary:
@@ -435,60 +418,15 @@ def shard_segments(index: WindowIndex, shards: int, order: np.ndarray | None = N
 
 
 # --- audio ranges -------------------------------------------------------------------------------------
-def _mono(data: np.ndarray) -> np.ndarray:
-    """As load_audio mixes: the one channel, or the float64 mean of all."""
-    return data[:, 0] if data.shape[1] == 1 else data.mean(axis=1, dtype=np.float64)
+class _TakeAudio:
+    """One take's samples from the lake at the index's snapshot, read once and sliced by range."""
 
-
-def decode_range(fh: sf.SoundFile, start: int, n: int, rate: int = SAMPLE_RATE) -> np.ndarray:
-    """Samples [start, start + n) at `rate` of an open file, as load_audio's whole-file decode gives them.
-
-    At another source rate, the read takes the file from a sample where resample_poly's phase matches the
-    whole file's, with the filter's reach on both sides, so the samples match; zeros past the file's end."""
-    src = fh.samplerate
-    if src == rate:
-        lo, hi = min(start, fh.frames), min(start + n, fh.frames)
-        fh.seek(lo)
-        mono = _mono(fh.read(hi - lo, dtype="float32", always_2d=True))
-        piece = np.clip(mono, -1.0, 1.0).astype(np.float32, copy=False)
-    else:
-        g = gcd(src, rate)
-        up, down = rate // g, src // g
-        reach = 10 * max(up, down) // up + 2  # resample_poly's default filter half-length, in source samples
-        s0 = max(0, ((start * down) // up - reach) // down * down)  # a multiple of `down`: same output phase
-        s1 = min(fh.frames, -(-(start + n) * down // up) + reach)
-        fh.seek(s0)
-        x = np.asarray(_mono(fh.read(max(0, s1 - s0), dtype="float32", always_2d=True)), np.float64)
-        y = resample_poly(x, up, down) if len(x) else x
-        o = s0 * up // down
-        piece = np.clip(y[start - o: start + n - o], -1.0, 1.0).astype(np.float32)
-    if len(piece) < n:
-        piece = np.concatenate([piece, np.zeros(n - len(piece), np.float32)])
-    return piece
-
-
-class _AudioFile:
-    """One take's source audio in one process: checked against its sha256 once, then read by range."""
-
-    def __init__(self, source: AudioSource, take_id: str):
-        if sha256_file(source.path) != source.sha256:
-            raise ValueError(f"{source.path}: audio file changed since take {take_id} was ingested; run "
-                             "`gesturedb ingest`")
-        self.fh = sf.SoundFile(source.path)
-        self.whole: np.ndarray | None = None
-        if self.fh.format not in _SEEKABLE_FORMATS or not self.fh.seekable():
-            self.whole = load_audio(source.path, SAMPLE_RATE).samples
-            self.fh.close()
+    def __init__(self, samples: np.ndarray):
+        self.samples = samples
 
     def read(self, start: int, n: int) -> np.ndarray:
-        if self.whole is None:
-            return decode_range(self.fh, start, n)
-        piece = self.whole[start: start + n]
+        piece = self.samples[start: start + n]
         return np.concatenate([piece, np.zeros(n - len(piece), np.float32)]) if len(piece) < n else piece
-
-    def close(self) -> None:
-        if self.whole is None:
-            self.fh.close()
 
 
 # --- reading ------------------------------------------------------------------------------------------
@@ -527,7 +465,7 @@ class WindowReader:
         self.index = index
         self.threads = threads  # DuckDB threads of connections opened from now on (1 in each DataLoader worker)
         self._cons: dict[tuple[int, int], duckdb.DuckDBPyConnection] = {}
-        self._audio: dict[tuple[int, int], _AudioFile] = {}
+        self._audio: dict[tuple[int, int], _TakeAudio] = {}
         if con is not None:
             self._cons[self._owner()] = con
 
@@ -554,12 +492,18 @@ class WindowReader:
         for key in [k for k in self._cons if k[0] == pid]:
             self._cons.pop(key).close()
         for key in [k for k in self._audio if k[0] == pid]:
-            self._audio.pop(key).close()
+            del self._audio[key]
 
-    def _audio_file(self, take: int) -> _AudioFile:
-        key = (os.getpid(), take)
+    def _audio_file(self, take: int) -> _TakeAudio:
+        """The whole take's samples, kept for this process until it reads another take (streams go take by take)."""
+        pid = os.getpid()
+        key = (pid, take)
         if key not in self._audio:
-            self._audio[key] = _AudioFile(self.index.audio[take], self.index.takes[take].take_id)
+            for other in [k for k in self._audio if k[0] == pid]:
+                del self._audio[other]
+            take_id = self.index.takes[take].take_id
+            self._audio[key] = _TakeAudio(take_samples(self.con, [take_id], self.index.snapshot,
+                                                       f"{self.index.root} snapshot {self.index.snapshot}")[take_id])
         return self._audio[key]
 
     # --- any windows ----------------------------------------------------------------------------------
@@ -584,8 +528,9 @@ class WindowReader:
                 out[name] = self._read_words(takes, starts, batch)
         if "audio" in ix.fields:
             n = ix.audio_samples
-            out["audio"] = np.stack([self._audio_file(int(t)).read(frame_to_sample(int(s)), n)
-                                     for t, s in zip(takes, starts)])
+            out["audio"] = range_samples(self.con, [ix.takes[t].take_id for t in takes],
+                                         (starts * SAMPLE_RATE) // FPS, n, ix.snapshot,
+                                         f"{ix.root} snapshot {ix.snapshot}")
         out.update(window=ids, take_index=takes, start_frame=starts)
         return {name: out[name] for name in (*ix.fields, "window", "take_index", "start_frame")}
 

@@ -10,6 +10,7 @@ import logging
 import os
 import sys
 
+import flows.settings  # noqa: F401  (environment first: telemetry off, no progress bars; before any check's imports)
 from gesturedb.cli import demo, encoders, export, generate, ingest, maintain, preview, report, sql, stats
 
 EPILOG = "Run `gesturedb COMMAND --help` for each command's options. README.md has ready SQL queries."

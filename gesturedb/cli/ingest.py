@@ -78,6 +78,8 @@ def _add_ingest(sub) -> None:
     add_dataset_options(p)
     p.add_argument("--retry-failed", action="store_true",
                    help="also retry takes that failed before with the same sources")
+    p.add_argument("--commit-takes", type=int, default=32, metavar="N",
+                   help="at most N whole takes per transaction (default 32; 1: a snapshot per take)")
     p.set_defaults(run=run)
 
 
@@ -105,14 +107,35 @@ def add_parser(subparsers, command: str | None = None) -> None:
         PARSERS[name](subparsers)
 
 
+def check_dataset(args: argparse.Namespace) -> int:
+    """The folder has the --dataset's layout and the options suit that dataset: the number of takes found.
+
+    The same checks the flow makes first, made here before Prefect is imported, so that a wrong --dataset or
+    folder is refused in a second rather than after the flow machinery has started."""
+    from pipeline.datasets import recipe
+
+    rec = recipe(args.dataset)
+    rec.check_split_rule(args.split_rule or rec.split_rules[0])
+    if args.smplx_model is not None:
+        if rec.name != "beat2":
+            raise ValueError(f"--smplx-model is for SMPL-X datasets (beat2), not {rec.name}")
+        if not args.smplx_model.is_file():
+            raise FileNotFoundError(f"SMPL-X model file {args.smplx_model} not found")
+    return len(rec.prepare(args.source, set(args.speakers) if args.speakers else None))
+
+
 def run(args: argparse.Namespace) -> int:
     """`gesturedb ingest`: 1 when any take failed."""
     existing_dir("source folder", args.source)
     check_ingest_options(args)
+    check_dataset(args)
+    if args.commit_takes < 1:
+        raise ValueError(f"--commit-takes {args.commit_takes}: give at least 1")
     from flows.ingest import run_ingest
 
     summary = run_ingest(args.source, args.warehouse, workers=args.workers, runner=args.runner, speakers=args.speakers,
-                         retry_failed=args.retry_failed, quiet=args.quiet, **dataset_kwargs(args))
+                         retry_failed=args.retry_failed, quiet=args.quiet, commit_takes=args.commit_takes,
+                         **dataset_kwargs(args))
     return 1 if summary.count("failed") else 0
 
 
@@ -130,6 +153,7 @@ def run_schedule(args: argparse.Namespace) -> int:
     existing_dir("source folder", args.source)
     at_least("--maintain-keep-days", args.maintain_keep_days, 0)
     open_warehouse(args)
+    check_dataset(args)  # a growing folder may hold no takes yet, but it must have the dataset's layout
     _check_cron(args.cron)
     from flows.schedule import serve_ingest
 

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import soundfile as sf
-from scipy.signal import resample_poly
 
 from pipeline.contract import SAMPLE_RATE
 from pipeline.errors import AudioError
@@ -161,6 +160,8 @@ def load_audio(path: str | Path, target_sr: int = SAMPLE_RATE) -> DecodedAudio:
 
     mono = data[:, 0] if channels == 1 else data.mean(axis=1, dtype=np.float64)
     if src_rate != target_sr:
+        from scipy.signal import resample_poly  # here: scipy.signal takes a second to import
+
         g = gcd(src_rate, target_sr)
         mono = resample_poly(np.asarray(mono, dtype=np.float64), target_sr // g, src_rate // g)
     # the anti-alias filter overshoots a little near full-scale transients

@@ -16,6 +16,9 @@ from pipeline.contract import (
 )
 
 PHASE_VALUES = 2 * PHASE_CHANNELS  # per frame: 8 phases, then 8 amplitudes
+# The arrays of a MatchingDatabase and the dtypes __post_init__ gives them.
+_STORED_DTYPES = {"codes": np.int16, "audio_units": np.int16, "text": np.float32, "phase": np.float32,
+                  "take_ids": object, "start_s": np.float64, "signatures": np.float32, "code_frequency": np.float64}
 
 
 @dataclass
@@ -43,6 +46,21 @@ class MatchingDatabase:
         self.signatures = np.ascontiguousarray(self.signatures, dtype=np.float32)
         self.code_frequency = np.asarray(self.code_frequency, dtype=np.float64)
         self._validate()
+
+    @classmethod
+    def from_stored(cls, **arrays: np.ndarray) -> MatchingDatabase:
+        """A database from arrays as a built one holds them (a cache file's): already in their dtypes and
+        layout, text already L2-normalised, so not converted or normalised again (normalising twice is not
+        exact in float32); shapes and value ranges are still checked."""
+        db = cls.__new__(cls)
+        db._cache = {}
+        for name, dtype in _STORED_DTYPES.items():
+            value = arrays[name]
+            if name != "take_ids" and (value.dtype != dtype or not value.flags.c_contiguous):
+                raise ValueError(f"{name}: stored arrays must be C-contiguous {np.dtype(dtype)}, got {value.dtype}")
+            setattr(db, name, value if name != "take_ids" else np.asarray(value, dtype=object))
+        db._validate()
+        return db
 
     @property
     def n_windows(self) -> int:

@@ -40,12 +40,12 @@ def _run(bench: str, shared: Path, tmp_path: Path, *extra: str) -> tuple[dict, s
 def test_the_benchmarks_are_the_ones_listed_here():
     # A new bench must support --quick too: this list makes adding one without it a visible decision.
     assert BENCHES == ["encoders.py", "ingest.py", "parse_bvh.py", "preview.py", "scale.py", "search.py",
-                       "torch_dataset.py"]
+                       "search_load.py", "torch_dataset.py"]
 
 
-# ingest.py, scale.py and torch_dataset.py synthesise every take and read nothing from ../shared: one run
-# (without it) covers each
-READS_SHARED = [b for b in BENCHES if b not in ("ingest.py", "scale.py", "torch_dataset.py")]
+# ingest.py, scale.py, search_load.py and torch_dataset.py synthesise every take and read nothing from
+# ../shared: one run (without it) covers each
+READS_SHARED = [b for b in BENCHES if b not in ("ingest.py", "scale.py", "search_load.py", "torch_dataset.py")]
 
 
 @pytest.mark.parametrize("bench", READS_SHARED)
@@ -74,9 +74,15 @@ def test_bench_runs_tiny_without_shared(bench, tmp_path, prefect_harness):
     if bench == "parse_bvh.py":  # the packaged BEAT skeleton stands in for the shared fixture
         assert "skeleton: pipeline.beat.skeleton.beat_skeleton(2) (no shared fixture)" in out
         assert summary["frames"] == 120
-    if bench == "torch_dataset.py":  # every case, the peer and both datasets with 0 and 2 workers, saw every window
-        assert len(summary["cases"]) == 5 and summary["windows"] > 0
-        assert {case["windows"] for case in summary["cases"].values()} == {summary["windows"]}
+    if bench == "search_load.py":  # speaker 1 of the synthetic lake: 2 takes of 15 windows + 2 of a cut take
+        small = summary["small"]
+        assert small["windows"] == 32 and small["same_arrays"] and small["cache_bytes"] > 0
+        assert set(small) >= {"cold_cache", "cached"}
+    if bench == "torch_dataset.py":  # per field set: numpy, LMDB 0/2, both datasets cached and not, 0/2 workers
+        assert set(summary["sets"]) == {"poses", "full"} and len(summary["cases"]) == 2 * 11
+        for name, info in summary["sets"].items():  # every case saw every window of its set
+            assert info["windows"] > 0
+            assert {c["windows"] for k, c in summary["cases"].items() if k.startswith(name + " |")} == {info["windows"]}
     if bench == "encoders.py":  # the demo corpus part runs anyway; the BEAT part says why it is skipped
         assert "demo_w2v_over_mfcc_both_excess_bits" in summary and "beat_w2v_g0_used" not in summary
         assert "units vs phones, beat: skipped, no BEAT fixtures" in out

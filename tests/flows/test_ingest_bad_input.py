@@ -109,12 +109,13 @@ def test_bad_takes_fail_alone_with_a_clear_error_row(corpus):
         # The failed attempt committed nothing: no snapshot ever held it, and no row of it is stored; the
         # take's first commit (from the first run, before its source turned bad) is still there.
         attempt = row["attempt_commit_id"]
-        assert attempt and f"ingest {take} {attempt}" not in commits, row
+        assert attempt and not any(f"{take} {attempt}" in m for m in commits), row
         of_attempt = " + ".join(f"(SELECT count(*) FROM {t} WHERE take_id = '{take}' AND commit_id = '{attempt}')"
                                 for t in ("takes", "poses", "words", "splits", "audio"))
         assert _scalar(wh, f"SELECT {of_attempt}") == 0, take
         kept = query(wh, f"SELECT commit_id FROM takes WHERE take_id = '{take}'").column(0).to_pylist()
-        assert len(kept) == 1 and f"ingest {take} {kept[0]}" in commits, (take, kept)
+        # a snapshot names each take it holds with its commit id (one take, or a group: "ingest 3 takes: ...")
+        assert len(kept) == 1 and any(f"{take} {kept[0]}" in m for m in commits), (take, kept)
     assert errors["notatake"]["stage"] == "name" and "BEAT name" in errors["notatake"]["message"]
 
 

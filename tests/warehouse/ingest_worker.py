@@ -3,9 +3,10 @@
     python -m tests.warehouse.ingest_worker WAREHOUSE START SOURCE_A SOURCE_B
 
 Round r commits every take of SOURCE_A (r even) or SOURCE_B (r odd) through the ingest flow's own task
-function (`ingest_take.fn`: hash, parse, tables, `Warehouse.commit_take`), never skipping, starting at round
-START with the take list rotated by START. It prints one line per commit, flushed, so the test knows commits
-are under way before it kills the process; it stops by itself after a few rounds should nobody kill it.
+function (`ingest_take.fn`: hash, parse, tables) and its group commit (`GroupCommit`, two takes per
+transaction), never skipping, starting at round START with the take list rotated by START. It prints one line
+per committed take, flushed, so the test knows commits are under way before it kills the process; it stops by
+itself after a few rounds should nobody kill it.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ ROUNDS = 20
 
 
 def main(warehouse: str, start: int, roots: list[str]) -> None:
-    from flows.ingest import ingest_take
+    from flows.ingest import GroupCommit, PreparedTake, ingest_take
     from pipeline.datasets.take import IngestOptions
     from pipeline.formats.sources import discover_takes
     from warehouse.store import Warehouse
@@ -24,11 +25,15 @@ def main(warehouse: str, start: int, roots: list[str]) -> None:
     for r in range(start, start + ROUNDS):
         takes = corpora[r % len(corpora)]
         k = start % len(takes)
+        group = GroupCommit(Warehouse(warehouse), quiet=True, total=len(takes), max_takes=2)
         for source in takes[k:] + takes[:k]:
-            outcome = ingest_take.fn(source, Warehouse(warehouse), IngestOptions(), {}, {}, "beat")
-            if outcome.status != "ok":
-                raise SystemExit(f"{source.take_id}: {outcome.status} {outcome.message}")
-            print(f"committed {source.take_id} round {r}", flush=True)
+            prepared = ingest_take.fn(source, Warehouse(warehouse), IngestOptions(), {}, {}, "beat")
+            if not isinstance(prepared, PreparedTake):
+                raise SystemExit(f"{source.take_id}: {prepared.status} {prepared.message}")
+            for outcome in group.add(prepared):
+                print(f"committed {outcome.take_id} round {r}", flush=True)
+        for outcome in group.flush():
+            print(f"committed {outcome.take_id} round {r}", flush=True)
 
 
 if __name__ == "__main__":

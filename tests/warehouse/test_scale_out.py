@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -105,6 +106,13 @@ def test_demo_on_dask_workers_into_a_postgres_catalog_and_s3_files(tmp_path, pre
     sql = _gesturedb(env, "sql", "--warehouse", str(other), "--format", "csv",
                      "SELECT count(*) AS n FROM takes")
     assert sql.stdout.split() == ['"n"', "3"]  # pyarrow quotes CSV headers
+
+    # With every source folder gone, the second machine encodes its take's audio from the lake alone.
+    shutil.rmtree(tmp_path / "more")
+    shutil.rmtree(wh_dir / "demo_corpus")
+    _gesturedb(env, "encode", "--warehouse", str(other), "--kind", "audio", "--quiet")
+    units = query(wh, "SELECT count(*) FROM audio_units WHERE take_id = '10_kieks_0_9_9'").column(0)[0].as_py()
+    assert units and units % 398 == 0  # whole 4 s windows of 398 steps
 
 
 def test_ingest_on_a_running_dask_scheduler(tmp_path, prefect_harness, s3_server, monkeypatch):

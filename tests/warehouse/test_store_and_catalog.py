@@ -286,7 +286,7 @@ def test_commit_refuses_a_table_that_does_not_match_its_schema(tmp_path):
 
 
 # DuckDB's name for each Arrow type the schemas use, written out here rather than asked of either library.
-_DUCKDB_TYPES = {pa.string(): "VARCHAR", pa.bool_(): "BOOLEAN", pa.int8(): "TINYINT", pa.int16(): "SMALLINT",
+_DUCKDB_TYPES = {pa.string(): "VARCHAR", pa.binary(): "BLOB", pa.bool_(): "BOOLEAN", pa.int8(): "TINYINT", pa.int16(): "SMALLINT",
                  pa.int32(): "INTEGER", pa.int64(): "BIGINT", pa.float32(): "FLOAT", pa.float64(): "DOUBLE",
                  pa.timestamp("us", tz="UTC"): "TIMESTAMP WITH TIME ZONE"}
 
@@ -358,7 +358,7 @@ def test_catalog_still_works_after_the_warehouse_folder_moves(tmp_path):
     assert out.stdout.split("\n")[:3] == ["(4, 'b')", "(1,)", "(3,)"], out.stdout + out.stderr
 
 
-_INGEST_SNAPSHOT = re.compile(r"ingest (\d+)_\S+ [0-9a-f]+")
+_INGEST_SNAPSHOT = re.compile(r"ingest (\d+)_\S+ [0-9a-f]+")  # one take (--commit-takes 1): its id and commit
 
 
 def test_two_processes_ingest_different_speakers_into_one_warehouse_at_once(tmp_path, prefect_harness):
@@ -367,24 +367,25 @@ def test_two_processes_ingest_different_speakers_into_one_warehouse_at_once(tmp_
     # both clients of the session's Prefect test server: neither starts a temporary one of its own
     api = {"PREFECT_API_URL": PREFECT_API_URL.value()} if PREFECT_API_URL.value() else {}
     takes = tuple(DemoTake(f"{spk}_{name}_0_{i}_{i}", spk, 2.0, spk * 100 + i)
-                  for spk, name in ((2, "scott"), (10, "kieks")) for i in range(9, 17))
+                  for spk, name in ((2, "scott"), (10, "kieks")) for i in range(9, 25))  # long enough to overlap
     write_demo_corpus(tmp_path / "src", takes)
     wh = Warehouse(tmp_path / "wh")  # absent: both processes create it, too
     procs = {spk: subprocess.Popen(
         [sys.executable, "-m", "gesturedb.cli", "ingest", str(tmp_path / "src"), "--warehouse", str(wh.root),
-         "--speakers", str(spk), "--workers", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+         "--speakers", str(spk), "--workers", "1", "--commit-takes", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True, env={**ENV, "PREFECT_HOME": str(tmp_path / f"prefect-{spk}"), **api}) for spk in (2, 10)}
     for spk, proc in procs.items():
         out, err = proc.communicate(timeout=180)
         assert proc.returncode == 0, err
-        assert "ingest: 8 takes: 8 ok, 0 skipped, 0 failed" in err, err
+        assert "ingest: 16 takes: 16 ok, 0 skipped, 0 failed" in err, err
     assert query(wh, "SELECT speaker_id, count(*) AS n, count(DISTINCT take_id) AS takes FROM takes "
-                     "GROUP BY 1 ORDER BY 1").to_pylist() == [{"speaker_id": 2, "n": 8, "takes": 8},
-                                                              {"speaker_id": 10, "n": 8, "takes": 8}]
+                     "GROUP BY 1 ORDER BY 1").to_pylist() == [{"speaker_id": 2, "n": 16, "takes": 16},
+                                                              {"speaker_id": 10, "n": 16, "takes": 16}]
     assert _torn_takes(wh) == []
     assert query(wh, "SELECT speaker_id, count(*) AS n FROM skeletons GROUP BY 1 ORDER BY 1").to_pylist() == [
         {"speaker_id": 2, "n": 75}, {"speaker_id": 10, "n": 75}]  # one skeleton each, stored once
-    # Every take is one snapshot of its own, and the two processes' commits interleave: they ran at once.
+    # Every take is a snapshot of its own (--commit-takes 1), and the two processes' commits interleave: they
+    # ran at once.
     ingests = [m for m in _snapshots(wh).values() if m and _INGEST_SNAPSHOT.fullmatch(m)]
     assert sorted(m.split()[1] for m in ingests) == sorted(t.take_id for t in takes)
     order = [int(_INGEST_SNAPSHOT.fullmatch(m).group(1)) for m in ingests]

@@ -17,7 +17,6 @@ from pipeline.contract import (
     TEXT_DIM,
     WINDOW_SAMPLES,
 )
-from pipeline.formats.audio import load_audio
 from tests.conftest import ENCODED_TAKES
 from warehouse.search_db import choose_encoders
 from warehouse.windows import (
@@ -25,7 +24,6 @@ from warehouse.windows import (
     Vocabulary,
     WindowReader,
     build_index,
-    decode_range,
     open_reader,
     shard_segments,
 )
@@ -156,18 +154,6 @@ def test_stream_gives_what_read_gives_and_shards_cover_each_segment_once(lake):
     shards = shard_segments(index, 2)
     assert sorted(np.concatenate(shards).tolist()) == [0, 1, 2]
     assert sorted(len(np.concatenate([index.segment_windows(s) for s in part])) for part in shards) == [5, 8]
-
-
-def test_decode_range_matches_the_whole_file_decode_at_another_rate(tmp_path):
-    rng = np.random.default_rng(0)
-    path = tmp_path / "a.wav"
-    sf.write(path, rng.uniform(-0.5, 0.5, (44100 * 3, 2)), 44100, subtype="FLOAT")
-    whole = load_audio(path).samples
-    with sf.SoundFile(path) as fh:
-        for start, n in [(0, 1000), (12345, 20000), (len(whole) - 500, 500), (len(whole) - 100, 300)]:
-            got = decode_range(fh, start, n)
-            expect = np.concatenate([whole[start: start + n], np.zeros(max(0, start + n - len(whole)), np.float32)])
-            np.testing.assert_allclose(got, expect, rtol=0, atol=1e-6)
 
 
 def test_bad_names_and_missing_encoders_give_clear_errors(lake):
