@@ -31,7 +31,8 @@ are printed beside them. Last stdout line: one JSON object.
 
 --full-beat adds the scale of full BEAT, 76 h of one-minute takes (507x: 4,563 takes, about 18 GB of lake), and
 every run prints the projection of its largest scale to 76 h (ingest and maintain, grown by the exponent
-between its two largest scales). The derived rows of a copied scale are committed 64 (take, encoder) pairs
+between its two largest scales, or linearly where that exponent is below 1: fixed costs amortising between
+small scales say nothing of larger ones). The derived rows of a copied scale are committed 64 (take, encoder) pairs
 per transaction: copying them is set-up, not a figure of the issue.
 
 --scales picks the scales (1x is always built: the others copy its encoders and rows). --dask-scales names
@@ -343,21 +344,19 @@ def peer_load(folder: Path, ids: dict[str, str | None], n_codes: int, speakers: 
             text = np.zeros((n, CODES_PER_WINDOW, TEXT_DIM), np.float32)
         sig = con.sql("SELECT signature FROM code_signatures WHERE encoder_id = $e ORDER BY code",
                       params={"e": ids["gesture"]}).to_arrow_table()
-        freq = con.sql("SELECT code, count(*) AS n FROM gesture_codes WHERE encoder_id = $e "
-                       "AND list_contains($speakers, speaker_id) GROUP BY code",
-                       params={"e": ids["gesture"], "speakers": speakers}).fetchnumpy()
     finally:
         con.close()
-    frequency = np.zeros(n_codes, np.float64)
-    frequency[np.asarray(freq["code"], int)] = np.asarray(freq["n"], np.float64)
+    code_array = codes["code"].to_numpy().reshape(n, CODES_PER_WINDOW)
+    # rarity counts the database's own codes: those of its windows
+    frequency = np.bincount(code_array.ravel().astype(np.int64), minlength=n_codes).astype(np.float64)
     return MatchingDatabase(
-        codes=codes["code"].to_numpy().reshape(n, CODES_PER_WINDOW),
+        codes=code_array,
         audio_units=np.stack([units["g0"].to_numpy(), units["g1"].to_numpy()], -1)
         .reshape(n, STEPS_PER_WINDOW, AUDIO_GROUPS),
         text=text, phase=np.concatenate([_floats(phase["phase"]), _floats(phase["amplitude"])], 1)
         .reshape(n, FRAMES_PER_WINDOW, -1),
         take_ids=np.asarray(windows["take_id"], object), start_s=np.asarray(windows["win"], np.float64) * WINDOW_SECONDS,
-        signatures=_floats(sig["signature"]), code_frequency=frequency / max(frequency.sum(), 1.0))
+        signatures=_floats(sig["signature"]), code_frequency=frequency / max(code_array.size, 1))
 
 
 def _same_database(a: MatchingDatabase, b: MatchingDatabase) -> bool:
@@ -475,7 +474,7 @@ def growth(results: dict[int, dict]) -> dict:
 
 def projection(results: dict[int, dict], base_minutes: float) -> dict:
     """Ingest and maintain of 76 h (full BEAT) from the largest scale run, grown by the exponent measured between
-    the two largest scales (linear when only one was run); the largest scale's own figure when it is 76 h."""
+    the two largest scales, at least 1 (linear); the largest scale's own figure when it is 76 h."""
     scales = sorted(results)
     b = scales[-1]
     minutes_b = base_minutes * b
@@ -485,7 +484,8 @@ def projection(results: dict[int, dict], base_minutes: float) -> dict:
     for name, seconds, key in (("ingest_seconds", results[b]["ingest"][THREADS]["flow_seconds"],
                                 "ingest_threads_flow_seconds"),
                                ("maintain_seconds", results[b]["maintain_seconds"], "maintain_seconds")):
-        e = exps.get(key) or 1.0
+        # at least linear: a smaller exponent between small scales is fixed costs amortising, which stops
+        e = max(exps.get(key) or 1.0, 1.0)
         out[name] = round(seconds * (target / minutes_b) ** e, 1)
         out[f"{name}_exponent"] = e
     out["ingest_take_minutes_per_s"] = round(target / out["ingest_seconds"], 2)

@@ -114,7 +114,7 @@ def build_warehouse(root: Path, takes: int, seconds: float) -> Warehouse:
     write_demo_corpus(root / "src", demo)
     wh = Warehouse(root / "wh")
     for source in discover_takes(root / "src"):  # the flow's task itself, without a Prefect server
-        outcome = ingest_take.fn(source, wh, IngestOptions(), {}, {})
+        outcome = ingest_take(source, wh, IngestOptions(), {}, {})
         if hasattr(outcome, "rows"):  # a prepared take: the flow commits it (in a group)
             wh.commit_takes([outcome.rows])
             outcome = outcome.outcome

@@ -1,4 +1,4 @@
-"""Prefect flow `ingest`: one mapped task per take parses it; the flow commits whole takes, a group per transaction."""
+"""Prefect flow `ingest`: mapped tasks parse a few takes each; the flow commits whole takes, a group per transaction."""
 from __future__ import annotations
 
 import os
@@ -58,12 +58,6 @@ class IngestSummary:
                 f"{self.count('failed')} failed in {self.seconds:.1f} s -> {self.warehouse}")
 
 
-def _retry_on_io(task, task_run, state) -> bool:
-    # Bad input will fail the same way again; only I/O trouble (network disks, files in flux) is retried.
-    exc = state.result(raise_on_failure=False)
-    return isinstance(exc, OSError)
-
-
 def _error_rows(source: TakeSource, exc: BaseException, severity: str, attempt: str | None,
                 file: str | None = None, stage: str | None = None, message: str | None = None) -> list[dict]:
     return [{"take_id": source.take_id, "file": file or getattr(exc, "path", "") or "",
@@ -80,8 +74,9 @@ class PreparedTake:
     rows: TakeRows
 
 
-@task(name="ingest-take", task_run_name="ingest-{source.take_id}", retries=2, retry_delay_seconds=0.5,
-      retry_condition_fn=_retry_on_io, cache_policy=NO_CACHE)
+IO_RETRIES = 2  # another try or two for a take whose files could not be read (network disks, files in flux)
+
+
 def ingest_take(source: TakeSource, wh: Warehouse, options: IngestOptions,
                 committed: dict[str, str], failed_before: dict[str, str],
                 dataset: str = "beat", stats: dict[str, str] | None = None) -> TakeOutcome | PreparedTake:
@@ -111,6 +106,37 @@ def ingest_take(source: TakeSource, wh: Warehouse, options: IngestOptions,
     return PreparedTake(TakeOutcome(source.take_id, "ok", "; ".join(w.message for w in take.warnings),
                                     source_frames=take.source_frames, n_frames=take.n_frames,
                                     seconds=time.perf_counter() - t0, warnings=len(take.warnings)), rows)
+
+
+@task(name="ingest-takes", task_run_name="ingest-{sources[0].take_id}", cache_policy=NO_CACHE)
+def ingest_takes(sources: list[TakeSource], wh: Warehouse, options: IngestOptions, committed: dict[str, str],
+                 failed_before: dict[str, str], dataset: str = "beat",
+                 stats: dict[str, str] | None = None) -> list[TakeOutcome | PreparedTake]:
+    """A few takes, one after another, each as `ingest_take` (one Prefect task for several takes: its
+    orchestration costs about as much as parsing a take). A take that raised fails alone, with its error row;
+    I/O trouble is tried again first (bad input would fail the same way)."""
+    out: list[TakeOutcome | PreparedTake] = []
+    for source in sources:
+        for attempt in range(IO_RETRIES + 1):
+            t0 = time.perf_counter()
+            try:
+                out.append(ingest_take(source, wh, options, committed, failed_before, dataset, stats))
+                break
+            except Exception as exc:  # recorded as the take's failure; the others go on
+                if isinstance(exc, OSError) and attempt < IO_RETRIES:
+                    time.sleep(0.5)
+                    continue
+                wh.record_errors(source.speaker_id, source.take_id, error_table(_error_rows(source, exc, "error", None)))
+                out.append(TakeOutcome(source.take_id, "failed", f"{type(exc).__name__}: {exc}",
+                                       seconds=time.perf_counter() - t0))
+                break
+    return out
+
+
+def batches(sources: list[TakeSource], workers: int, most: int = 8) -> list[list[TakeSource]]:
+    """Takes in batches of one Prefect task each: about four per worker, at most `most` takes a batch."""
+    size = max(1, min(most, -(-len(sources) // max(1, 4 * workers))))
+    return [sources[i:i + size] for i in range(0, len(sources), size)]
 
 
 def _failed_before(wh: Warehouse) -> dict[str, str]:
@@ -157,7 +183,7 @@ class GroupCommit:
         self.target = min(self.max_takes, 2 * self.target)
         try:
             self.wh.commit_takes([p.rows for p in group])
-        except Exception:  # noqa: BLE001 - one take's rows must not cost the others theirs: each alone
+        except Exception:  # one take's rows must not cost the others theirs: each alone
             if len(group) == 1:
                 raise
             for p in group:
@@ -169,7 +195,7 @@ class GroupCommit:
     def _commit_alone(self, p: PreparedTake) -> None:
         try:
             self.wh.commit_takes([p.rows])
-        except Exception as exc:  # noqa: BLE001 - recorded as the take's failure, as a failed task is
+        except Exception as exc:  # recorded as the take's failure, as a failed task is
             self.wh.record_errors(p.rows.speaker_id, p.rows.take_id, error_table([{
                 "take_id": p.rows.take_id, "file": "", "stage": "io", "error_class": type(exc).__name__,
                 "message": str(exc), "severity": "error", "attempt_commit_id": None,
@@ -182,24 +208,27 @@ class GroupCommit:
             print(_progress_line(self.done, self.total, outcome), file=sys.stderr, flush=True)
 
 
-def _collect(futures: list, sources: list[TakeSource], wh: Warehouse, quiet: bool,
+def _collect(futures: list, chunks: list[list[TakeSource]], wh: Warehouse, quiet: bool,
              commit_takes: int = 32) -> list[TakeOutcome]:
-    """Every take's outcome as its task finishes, committing parsed takes in groups while the others parse;
-    a task that raised is recorded."""
-    by_future, outcomes = dict(zip(futures, sources)), []
-    group = GroupCommit(wh, quiet, len(futures), max_takes=commit_takes)
+    """Every take's outcome as its batch's task finishes, committing parsed takes in groups while the others
+    parse; a task that raised is recorded for each of its takes."""
+    by_future, outcomes = dict(zip(futures, chunks)), []
+    group = GroupCommit(wh, quiet, sum(len(c) for c in chunks), max_takes=commit_takes)
     try:
         for fut in as_completed(futures):
-            result = fut.result(raise_on_failure=False)
-            if isinstance(result, PreparedTake):
-                outcomes += group.add(result)
-                continue
-            if isinstance(result, BaseException):
-                src = by_future[fut]
-                wh.record_errors(src.speaker_id, src.take_id, error_table(_error_rows(src, result, "error", None)))
-                result = TakeOutcome(src.take_id, "failed", f"{type(result).__name__}: {result}")
-            outcomes.append(result)
-            group.report(result)
+            results = fut.result(raise_on_failure=False)
+            if isinstance(results, BaseException):
+                failed = []
+                for src in by_future[fut]:
+                    wh.record_errors(src.speaker_id, src.take_id, error_table(_error_rows(src, results, "error", None)))
+                    failed.append(TakeOutcome(src.take_id, "failed", f"{type(results).__name__}: {results}"))
+                results = failed
+            for result in results:
+                if isinstance(result, PreparedTake):
+                    outcomes += group.add(result)
+                    continue
+                outcomes.append(result)
+                group.report(result)
     finally:
         outcomes += group.flush()  # what was parsed before an interrupt still lands, whole takes only
     return outcomes
@@ -238,10 +267,11 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
     for take_id in set(committed) - has_audio(wh.connection()):
         del committed[take_id]
     failed_before = {} if retry_failed else _failed_before(wh)
-    futures = list(ingest_take.map(sources, unmapped(wh), unmapped(options), unmapped(committed),
-                                   unmapped(failed_before), unmapped(rec.name),
-                                   unmapped(wh.source_stats()))) if sources else []
-    summary.outcomes = _collect(futures, sources, wh, quiet, commit_takes)
+    chunks = batches(sources, _workers())
+    futures = list(ingest_takes.map(chunks, unmapped(wh), unmapped(options), unmapped(committed),
+                                    unmapped(failed_before), unmapped(rec.name),
+                                    unmapped(wh.source_stats()))) if sources else []
+    summary.outcomes = _collect(futures, chunks, wh, quiet, commit_takes)
     summary.outcomes.sort(key=lambda o: o.take_id)
     if summary.count("ok") or summary.count("failed"):
         compact(wh)  # readers of the views stay fast without anyone running maintain
@@ -258,6 +288,15 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
     if not quiet:
         print(summary.line, file=sys.stderr, flush=True)
     return summary
+
+
+def _workers() -> int:
+    """How many tasks the flow's task runner runs at once (threads of the pool; Dask: the CPU count)."""
+    from prefect.context import FlowRunContext
+
+    ctx = FlowRunContext.get()
+    runner = ctx.task_runner if ctx is not None else None
+    return int(getattr(runner, "_max_workers", 0) or getattr(runner, "max_workers", 0) or os.cpu_count() or 1)
 
 
 def _options(rec, split_rule: str | None, rotation_convention: str, overlap: str,

@@ -78,7 +78,7 @@ def test_a_dataset_pinned_to_a_snapshot_does_not_see_a_later_take(encoded_wareho
     first = before[0]["poses"]
     write_demo_corpus(tmp_path / "src", (DemoTake("2_scott_0_11_11", 2, 6.0, 11),))  # a train take: 360 frames
     (source,) = discover_takes(tmp_path / "src")
-    got = ingest_take.fn(source, Warehouse(tmp_path / "wh"), IngestOptions(), {}, {})
+    got = ingest_take(source, Warehouse(tmp_path / "wh"), IngestOptions(), {}, {})
     if hasattr(got, "rows"):  # a prepared take: the flow commits it
         Warehouse(tmp_path / "wh").commit_takes([got.rows])
         got = got.outcome

@@ -2,7 +2,8 @@
 
 Reads go through the catalog (at a snapshot when one is named); the file layouts are pipeline/formats/exports.py's.
 Each take is read once (poses, audio, words and its encoders' rows), then cut into its ranges, so memory holds
-one take at a time.
+one take at a time. An export is checked whole (check_beat2, check_encoded) before its first byte, written into a
+temporary beside its target and renamed into place at the end (pipeline/formats/atomic.py).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from pipeline.contract import (
     WINDOW_SECONDS,
     frame_to_sample,
 )
+from pipeline.formats.atomic import atomic_output
 from pipeline.formats.exports import (
     BEAT2_SPLIT_TYPES,
     ENCODER_GROUPS,
@@ -33,6 +35,7 @@ from pipeline.formats.exports import (
     ExportSequence,
     H5Writer,
     NpzWriter,
+    h5_manifest_path,
     smplx_motion_from_poses,
 )
 from pipeline.motion.joint_maps import SMPLX, joint_map
@@ -140,16 +143,63 @@ def _fixed(column) -> np.ndarray:
     return flat.reshape(len(arr), -1)
 
 
-def _derived(wh: Warehouse, table: str, columns: str, order: str, take: ExportTake, encoder_id: str,
-             snapshot: int | None, expected: int, what: str):
+# group -> the derived table its encoder writes, and what its rows are called in messages
+_DERIVED = {"gesture": ("gesture_codes", "codes"), "phase": ("phase", "frames"),
+            "audio": ("audio_units", "audio unit steps"), "text": ("text_context", "text contexts")}
+
+
+def _audio_windows(take: ExportTake) -> int:
+    return max(1, -(-frame_to_sample(take.n_frames) // WINDOW_SAMPLES))  # as audio_windows cuts them
+
+
+def _expected_rows(group: str, take: ExportTake) -> int:
+    """How many rows of `group`'s derived table a wholly encoded take has."""
+    if group == "phase":
+        return take.n_frames
+    if group == "audio":
+        return _audio_windows(take) * STEPS_PER_WINDOW
+    return take.n_frames // FRAMES_PER_CODE  # gesture codes, text contexts: one per code
+
+
+def _incomplete(take: ExportTake, encoder_id: str, group: str, found: int, more: int = 0) -> ValueError:
+    table, what = _DERIVED[group]
+    others = f" (and {more} more take{'s' if more > 1 else ''})" if more else ""
+    return ValueError(f"take {take.take_id}{others}: encoder {encoder_id} ({table}) has {found} of its "
+                      f"{_expected_rows(group, take)} {what}: run `gesturedb encode`, or export with --no-encoded")
+
+
+def check_encoded(wh: Warehouse, ranges: list[ExportRange], encoders: dict[str, str],
+                  snapshot: int | None = None) -> None:
+    """Refuse, before anything is written, an export whose takes `encoders` have not wholly encoded.
+
+    One count per encoder of its rows of every exported take's current commit; the first take (by id) that lacks
+    rows is named, with how many more do.
+    """
+    takes = {r.take.take_id: r.take for r in ranges}
+    ids = sorted(takes)
+    con = wh.connection()
+    for group, encoder_id in encoders.items():
+        table, _ = _DERIVED[group]
+        rows = con.execute(f"SELECT take_id, take_commit_id, count(*) FROM {at(table, snapshot)} "
+                           "WHERE encoder_id = $e AND list_contains($t, take_id) GROUP BY 1, 2",
+                           {"e": encoder_id, "t": ids}).fetchall()
+        counts = {(t, c): n for t, c, n in rows}
+        bad = [(takes[t], counts.get((t, takes[t].commit_id), 0)) for t in ids]
+        bad = [(take, n) for take, n in bad if n != _expected_rows(group, take)]
+        if bad:
+            raise _incomplete(bad[0][0], encoder_id, group, bad[0][1], len(bad) - 1)
+
+
+def _derived(wh: Warehouse, group: str, columns: str, order: str, take: ExportTake, encoder_id: str,
+             snapshot: int | None):
     """One encoder's rows of a take (of its current commit) in a derived table, refused unless complete."""
+    table, _ = _DERIVED[group]
     t = wh.connection().sql(
         f"SELECT {columns} FROM {at(table, snapshot)} WHERE take_id = $t AND encoder_id = $e "
         f"AND take_commit_id = $c ORDER BY {order}",
         params={"t": take.take_id, "e": encoder_id, "c": take.commit_id}).to_arrow_table()
-    if t.num_rows != expected:
-        raise ValueError(f"take {take.take_id}: encoder {encoder_id} ({table}) has {t.num_rows} of its {expected} "
-                         f"{what}: run `gesturedb encode`, or export with --no-encoded")
+    if t.num_rows != _expected_rows(group, take):
+        raise _incomplete(take, encoder_id, group, t.num_rows)
     return t
 
 
@@ -164,24 +214,20 @@ class _TakeEncoded:
 
 
 def _take_encoded(wh: Warehouse, take: ExportTake, encoders: dict[str, str], snapshot: int | None) -> _TakeEncoded:
-    n_codes = take.n_frames // FRAMES_PER_CODE
     out = _TakeEncoded()
     if "gesture" in encoders:
-        t = _derived(wh, "gesture_codes", "code", "code_index", take, encoders["gesture"], snapshot, n_codes, "codes")
+        t = _derived(wh, "gesture", "code", "code_index", take, encoders["gesture"], snapshot)
         out.codes = t.column("code").to_numpy().astype(np.int16)
     if "phase" in encoders:
         t = _derived(wh, "phase", ", ".join(f'"{k}"' for k in PHASE_KEYS), "frame", take, encoders["phase"],
-                     snapshot, take.n_frames, "frames")
+                     snapshot)
         out.phase = {k: _fixed(t.column(k)) for k in PHASE_KEYS}
     if "audio" in encoders:
-        n_windows = max(1, -(-frame_to_sample(take.n_frames) // WINDOW_SAMPLES))  # as audio_windows cuts them
-        t = _derived(wh, "audio_units", "g0, g1", '"window", step', take, encoders["audio"], snapshot,
-                     n_windows * STEPS_PER_WINDOW, "audio unit steps")
+        t = _derived(wh, "audio", "g0, g1", '"window", step', take, encoders["audio"], snapshot)
         units = np.stack([t.column("g0").to_numpy(), t.column("g1").to_numpy()], -1).astype(np.int16)
-        out.units = units.reshape(n_windows, STEPS_PER_WINDOW, AUDIO_GROUPS)
+        out.units = units.reshape(_audio_windows(take), STEPS_PER_WINDOW, AUDIO_GROUPS)
     if "text" in encoders:
-        t = _derived(wh, "text_context", "embedding", "code_index", take, encoders["text"], snapshot, n_codes,
-                     "text contexts")
+        t = _derived(wh, "text", "embedding", "code_index", take, encoders["text"], snapshot)
         out.text = _fixed(t.column("embedding"))
     return out
 
@@ -287,20 +333,40 @@ def iter_beat2_takes(wh: Warehouse, ranges: list[ExportRange], splits: dict[str,
 def export_warehouse(wh: Warehouse, fmt: str, out: Path, split: str | None = None,
                      speakers: list[int] | None = None, snapshot: int | None = None, encoded: bool = True,
                      fps: float = FPS) -> ExportSummary:
-    """Write the chosen split ranges as `fmt` (npz folder, h5 file or beat2 folder) at `out`."""
+    """Write the chosen split ranges as `fmt` (npz folder, h5 file or beat2 folder) at `out`, whole or not at all.
+
+    Everything that can be checked is checked before the first byte (the split, the takes' joint maps for beat2,
+    every take's encoder rows). The files go to a temporary beside `out` (pipeline/formats/atomic.py) that replaces
+    `out` at the end (an existing folder or file at `out` is replaced: the command line refuses that without
+    --force); a failure removes the temporary and leaves `out` as it was.
+    """
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; formats are {', '.join(FORMATS)}")
+    out = Path(out)
     ranges = export_ranges(wh, split, speakers, snapshot)
+    takes = {r.take.take_id: r.take for r in ranges}
     if fmt == "beat2":
         splits = check_beat2(wh, ranges, snapshot)  # refuse before anything is written
-        writer = Beat2Writer(out)
-        takes = {r.take.take_id: r.take for r in ranges}
-        for take in iter_beat2_takes(wh, ranges, splits, fps, snapshot):
-            writer.add(take)
-        writer.close()
-        return ExportSummary(fmt, Path(out), len(takes), len(takes), sum(t.n_frames for t in takes.values()), {})
+        with atomic_output(out, folder=True) as tmp:
+            writer = Beat2Writer(tmp)
+            for take in iter_beat2_takes(wh, ranges, splits, fps, snapshot):
+                writer.add(take)
+            writer.close()
+        return ExportSummary(fmt, out, len(takes), len(takes), sum(t.n_frames for t in takes.values()), {})
     encoders = current_encoders(wh, snapshot) if encoded else {}
-    writer = NpzWriter(out) if fmt == "npz" else H5Writer(out)
+    check_encoded(wh, ranges, encoders, snapshot)  # a take an encoder lacks stops the export before any byte
+    if fmt == "npz":
+        with atomic_output(out, folder=True) as tmp:
+            n, frames = _write_sequences(NpzWriter(tmp), wh, ranges, encoders, snapshot)
+    else:  # the HDF5 file, then its manifest (the manifest last: it says the export is whole)
+        with atomic_output(h5_manifest_path(out)) as manifest, atomic_output(out) as tmp:
+            n, frames = _write_sequences(H5Writer(tmp, manifest), wh, ranges, encoders, snapshot)
+    return ExportSummary(fmt, out, n, len(takes), frames, encoders)
+
+
+def _write_sequences(writer: NpzWriter | H5Writer, wh: Warehouse, ranges: list[ExportRange],
+                     encoders: dict[str, str], snapshot: int | None) -> tuple[int, int]:
+    """Every sequence of `ranges` through `writer`, then its manifest; returns (sequences, frames)."""
     n = frames = 0
     try:
         for seq in iter_sequences(wh, ranges, encoders, snapshot):
@@ -309,6 +375,5 @@ def export_warehouse(wh: Warehouse, fmt: str, out: Path, split: str | None = Non
     except BaseException:
         writer.close(complete=False)  # an HDF5 file is closed; no manifest says the export is whole
         raise
-    path = writer.close()
-    return ExportSummary(fmt, path if fmt == "h5" else Path(out), n, len({r.take.take_id for r in ranges}),
-                         frames, encoders)
+    writer.close()
+    return n, frames

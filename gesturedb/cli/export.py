@@ -34,7 +34,8 @@ def add_parser(subparsers, command: str | None = None) -> None:
                    help="beat2: the archives' frame rate (default: the warehouse's 60; 30 as BEAT2 ships, "
                         "every second frame)")
     p.add_argument("--force", action="store_true",
-                   help="write into a folder that holds files, or over an existing h5 file")
+                   help="replace a folder that holds files, or an existing h5 file (only once the new export "
+                        "is whole)")
     p.set_defaults(run=run)
 
 
@@ -48,11 +49,22 @@ def check_out(fmt: str, out: Path, force: bool) -> None:
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"--out {out} is a file; --format {fmt} writes a folder")
     if out.is_dir() and any(out.iterdir()) and not force:
-        raise ValueError(f"--out {out} is not empty; give a new folder, or --force to write into it")
+        raise ValueError(f"--out {out} is not empty; give a new folder, or --force to replace it")
+
+
+def check_not_over_warehouse(out: Path, warehouse) -> None:
+    """--out must not be the warehouse's folder or hold it: replacing --out would delete the warehouse."""
+    root = Path(str(warehouse))
+    if "://" in str(warehouse) or not root.exists():
+        return
+    out, root = out.resolve(), root.resolve()
+    if root == out or out in root.parents:
+        raise ValueError(f"--out {out} holds the warehouse {root}; give another folder")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Check every option, then gather and write the export."""
+    """Check every option, then gather and write the export (into a temporary beside --out, renamed into place
+    once it is whole: a failure leaves --out as it was)."""
     from pipeline.contract import FPS
 
     if args.fps is not None and args.format != "beat2":
@@ -63,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_encoded and args.format == "beat2":
         raise ValueError("--no-encoded is for --format npz or h5 (beat2 holds no encoder output)")
     check_out(args.format, args.out, args.force)
+    check_not_over_warehouse(args.out, args.warehouse)
     wh = existing_warehouse(args.warehouse)
     if args.snapshot is not None:
         from warehouse.lake import check_snapshot

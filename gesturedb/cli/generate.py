@@ -184,9 +184,12 @@ def _preview(gen, path: Path, audio: Path) -> None:
         write_motion_preview(path, sk, gen.motion, FPS, audio)
         return
     from gesturedb.plots import stick_animation
+    from pipeline.formats.atomic import atomic_output
     from pipeline.motion.kinematics import forward_kinematics
 
-    stick_animation(forward_kinematics(sk.parents, sk.offsets, sk.channels, gen.motion), sk.parents, sk.names, path)
+    positions = forward_kinematics(sk.parents, sk.offsets, sk.channels, gen.motion)
+    with atomic_output(path) as tmp:  # a temporary .gif beside `path`, renamed onto it once the GIF is whole
+        stick_animation(positions, sk.parents, sk.names, tmp)
 
 
 def check_evaluate(args: argparse.Namespace) -> None:

@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import BvhError
+from pipeline.formats.atomic import atomic_output
 
 _AXES = "XYZ"
 # Frame rates a capture can plausibly have: a Frame Time outside them (1e-30, 0.0000001, 5 s) is a corrupt
 # header, and would give a take of absurd length or a frame rate nothing downstream can resample.
 MIN_FPS, MAX_FPS = 1.0, 1000.0
+WRITE_CHUNK_FRAMES = 4096  # frames write_bvh formats at once, so a long take's text never sits in memory whole
 # Channel names are matched case-insensitively but stored as written in the file.
 _CHANNEL_KINDS = {f"{a}{kind}".lower(): (kind, a) for a in _AXES for kind in ("position", "rotation")}
 
@@ -634,17 +636,32 @@ def _format_header(bvh: Bvh) -> list[str]:
     return out
 
 
+def _motion_text(motion: np.ndarray) -> str:
+    """Frames as BVH lines: %.6f numbers, single spaces, LF endings."""
+    f, c = motion.shape
+    # One %-format over the flattened values is ~2x faster than np.savetxt's per-row formatting.
+    line = " ".join(["%.6f"] * c) + "\n"
+    return (line * f) % tuple(motion.ravel().tolist())
+
+
 def format_bvh(bvh: Bvh) -> str:
     """BVH text in BEAT layout: TAB indentation, %.6f numbers, single spaces, LF endings."""
     header = "\n".join(_format_header(bvh)) + "\n"
     f, c = bvh.motion.shape
     if f == 0 or c == 0:
         return header
-    # One %-format over the flattened values is ~2x faster than np.savetxt's per-row formatting.
-    line = " ".join(["%.6f"] * c) + "\n"
-    return header + (line * f) % tuple(bvh.motion.ravel().tolist())
+    return header + _motion_text(bvh.motion)
 
 
 def write_bvh(path: str | Path, bvh: Bvh) -> None:
-    """Write `bvh` to `path` in BEAT layout."""
-    Path(path).write_bytes(format_bvh(bvh).encode("utf-8"))
+    """Write `bvh` to `path` in BEAT layout (format_bvh's text), whole or not at all.
+
+    The frames are formatted and written WRITE_CHUNK_FRAMES at a time into a temporary file beside `path`, which
+    replaces `path` only once every frame is written (pipeline/formats/atomic.py): a failure leaves `path` as it was.
+    """
+    header = "\n".join(_format_header(bvh)) + "\n"  # a hierarchy that cannot be written fails before any byte
+    f, c = bvh.motion.shape
+    with atomic_output(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(header.encode("utf-8"))
+        fh.writelines(_motion_text(bvh.motion[start:start + WRITE_CHUNK_FRAMES]).encode("utf-8")
+                      for start in range(0, f if c else 0, WRITE_CHUNK_FRAMES))  # chunks of frames

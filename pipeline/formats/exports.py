@@ -142,10 +142,11 @@ class NpzWriter:
 class H5Writer:
     """One HDF5 file: a group per sequence (datasets for arrays, attributes for scalars) and a manifest beside it."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, manifest: Path | None = None):
         import h5py
 
         self.path = Path(path)
+        self.manifest = Path(manifest) if manifest is not None else h5_manifest_path(self.path)
         self.file = h5py.File(self.path, "w")
         self.file.attrs.update({"layout": LAYOUT_NAME, "layout_version": LAYOUT_VERSION, "fps": FPS,
                                 "sample_rate": SAMPLE_RATE})
@@ -167,11 +168,18 @@ class H5Writer:
         return seq.name
 
     def close(self, complete: bool = True) -> Path:
-        """Close the file and, unless the export failed, write `<file>.manifest.csv`; returns the HDF5 path."""
+        """Close the file and, unless the export failed, write the manifest (`<file>.manifest.csv` unless another
+        path was given); returns the HDF5 path."""
         self.file.close()
         if complete:
-            write_manifest(self.path.with_name(self.path.name + "." + MANIFEST), self.rows)
+            write_manifest(self.manifest, self.rows)
         return self.path
+
+
+def h5_manifest_path(path: Path) -> Path:
+    """`<file>.manifest.csv` beside an HDF5 export."""
+    path = Path(path)
+    return path.with_name(path.name + "." + MANIFEST)
 
 
 # ---------------------------------------------------------------- BEAT2

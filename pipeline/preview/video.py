@@ -2,11 +2,11 @@
 
 Frames arrive in chunks and go straight to ffmpeg, so a long clip never sits in memory whole. The audio is
 cut or zero-padded to the video's length (frames / fps) before it is encoded, so both streams last as long
-as the motion. The file appears only when ffmpeg succeeded (it is written beside the target and renamed).
+as the motion. The file appears only when ffmpeg succeeded: ffmpeg writes a temporary MP4 beside the target,
+which replaces it at the end (pipeline/formats/atomic.py); a failure or Ctrl-C leaves the target as it was.
 """
 from __future__ import annotations
 
-import os
 import subprocess
 import tempfile
 from collections import deque
@@ -16,6 +16,8 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
+
+from pipeline.formats.atomic import atomic_output
 
 # AAC codes 1024 samples a frame: at 48 kHz that is 21 ms, so the audio stream ends within one AAC frame
 # of the motion (speech at 16 kHz would leave up to 64 ms). Audio of any rate is encoded at this one.
@@ -104,7 +106,7 @@ def write_mp4(path: str | Path, chunks: Iterable[np.ndarray], n_frames: int, wid
     if n_frames <= 0:
         raise ValueError(f"{path}: a video needs at least one frame")
     exe = ffmpeg_exe()
-    with tempfile.TemporaryDirectory(prefix=".preview-", dir=path.parent) as tmp:
+    with atomic_output(path) as out, tempfile.TemporaryDirectory(prefix=".preview-", dir=path.parent) as tmp:
         tmp_dir = Path(tmp)
         wav, n_audio = None, 0
         if audio is not None:
@@ -114,7 +116,7 @@ def write_mp4(path: str | Path, chunks: Iterable[np.ndarray], n_frames: int, wid
             n_audio = len(fitted)
             wav = tmp_dir / "audio.wav"
             sf.write(str(wav), fitted, int(sample_rate), subtype="FLOAT", format="WAV")
-        out, err = tmp_dir / "video.mp4", tmp_dir / "ffmpeg.log"
+        err = tmp_dir / "ffmpeg.log"
         with err.open("wb") as err_fh:
             proc = subprocess.Popen(_command(exe, width, height, fps, wav, out), stdin=subprocess.PIPE,
                                     stdout=subprocess.DEVNULL, stderr=err_fh)
@@ -142,5 +144,4 @@ def write_mp4(path: str | Path, chunks: Iterable[np.ndarray], n_frames: int, wid
             raise VideoError(f"{path}: ffmpeg failed (exit code {rc}): {_tail(err)}")
         if written != n_frames:
             raise ValueError(f"{path}: {written} frames were given, {n_frames} announced")
-        os.replace(out, path)
     return VideoInfo(path, n_frames, float(fps), width, height, n_audio)

@@ -24,7 +24,7 @@ def _prepared(root):
     from flows.ingest import PreparedTake, ingest_take
     from warehouse.store import Warehouse
 
-    out = [ingest_take.fn(s, Warehouse(root / "wh"), IngestOptions(), {}, {}, "beat") for s in discover_takes(root / "src")]
+    out = [ingest_take(s, Warehouse(root / "wh"), IngestOptions(), {}, {}, "beat") for s in discover_takes(root / "src")]
     assert all(isinstance(p, PreparedTake) for p in out)
     return out
 

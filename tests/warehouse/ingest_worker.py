@@ -3,7 +3,7 @@
     python -m tests.warehouse.ingest_worker WAREHOUSE START SOURCE_A SOURCE_B
 
 Round r commits every take of SOURCE_A (r even) or SOURCE_B (r odd) through the ingest flow's own task
-function (`ingest_take.fn`: hash, parse, tables) and its group commit (`GroupCommit`, two takes per
+function (`ingest_take`: hash, parse, tables) and its group commit (`GroupCommit`, two takes per
 transaction), never skipping, starting at round START with the take list rotated by START. It prints one line
 per committed take, flushed, so the test knows commits are under way before it kills the process; it stops by
 itself after a few rounds should nobody kill it.
@@ -27,7 +27,7 @@ def main(warehouse: str, start: int, roots: list[str]) -> None:
         k = start % len(takes)
         group = GroupCommit(Warehouse(warehouse), quiet=True, total=len(takes), max_takes=2)
         for source in takes[k:] + takes[:k]:
-            prepared = ingest_take.fn(source, Warehouse(warehouse), IngestOptions(), {}, {}, "beat")
+            prepared = ingest_take(source, Warehouse(warehouse), IngestOptions(), {}, {}, "beat")
             if not isinstance(prepared, PreparedTake):
                 raise SystemExit(f"{source.take_id}: {prepared.status} {prepared.message}")
             for outcome in group.add(prepared):
