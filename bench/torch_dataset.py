@@ -30,7 +30,8 @@ folder (--cache-root, default a temporary folder) so that the warehouse is never
                                             [--warehouse DIR] [--split train] [--speakers 2,10] [--keep DIR]
                                             [--quick]
 
---quick is a seconds-long smoke run (2 takes of 8 s, stride 24, 2 epochs); its figures are meaningless. Reads
+--quick is a seconds-long smoke run (2 takes of 8 s, stride 24, 2 epochs, the full field set only); its figures
+are meaningless. Reads
 nothing from ../shared (the takes are synthetic), so GESTUREDB_SHARED changes nothing here.
 """
 from __future__ import annotations
@@ -259,6 +260,8 @@ def main() -> None:
                 print(f"full field set: {bad} dropped ({str(exc).splitlines()[0][:160]})")
                 full.remove(bad)
         sets["full"] = tuple(full)
+        if args.quick:  # the smoke run: the full field set alone (it holds poses too); each case starts workers
+            del sets["poses"]
         print(f"warehouse: {wh.root}" + (f" (built in {build_s:.1f} s)" if not args.warehouse else ""))
         targets_out, cases, summary = {}, [], {}
 
@@ -325,7 +328,7 @@ def main() -> None:
             cases += mine
 
     print(json.dumps({"window": args.window, "stride": args.stride, "batch": args.batch, "workers": args.workers,
-                      "windows": summary["poses"]["windows"], "sets": summary,
+                      "windows": next(iter(summary.values()))["windows"], "sets": summary,
                       "targets": {"poses": TARGETS["poses"], "full": TARGETS["full"],
                                   "first_epoch_share": FIRST_EPOCH_SHARE},
                       "cases": {c["case"]: {k: v for k, v in c.items() if k != "case"} for c in cases}}))

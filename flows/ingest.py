@@ -268,9 +268,15 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
         del committed[take_id]
     failed_before = {} if retry_failed else _failed_before(wh)
     chunks = batches(sources, _workers())
-    futures = list(ingest_takes.map(chunks, unmapped(wh), unmapped(options), unmapped(committed),
-                                    unmapped(failed_before), unmapped(rec.name),
-                                    unmapped(wh.source_stats()))) if sources else []
+    stats = wh.source_stats()
+
+    def of(chunk: list[TakeSource], known: dict[str, str]) -> dict[str, str]:
+        # each task gets its own takes' records only: a Dask worker is sent what it needs, not the whole lake's
+        return {s.take_id: known[s.take_id] for s in chunk if s.take_id in known}
+
+    futures = list(ingest_takes.map(chunks, unmapped(wh), unmapped(options), [of(c, committed) for c in chunks],
+                                    [of(c, failed_before) for c in chunks], unmapped(rec.name),
+                                    [of(c, stats) for c in chunks])) if sources else []
     summary.outcomes = _collect(futures, chunks, wh, quiet, commit_takes)
     summary.outcomes.sort(key=lambda o: o.take_id)
     if summary.count("ok") or summary.count("failed"):

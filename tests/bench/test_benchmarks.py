@@ -78,8 +78,9 @@ def test_bench_runs_tiny_without_shared(bench, tmp_path, prefect_harness):
         small = summary["small"]
         assert small["windows"] == 32 and small["same_arrays"] and small["cache_bytes"] > 0
         assert set(small) >= {"cold_cache", "cached"}
-    if bench == "torch_dataset.py":  # per field set: numpy, LMDB 0/2, both datasets cached and not, 0/2 workers
-        assert set(summary["sets"]) == {"poses", "full"} and len(summary["cases"]) == 2 * 11
+    if bench == "torch_dataset.py":  # numpy, LMDB 0/2, both datasets cached and not, 0/2 workers (--quick: full set)
+        assert set(summary["sets"]) == {"full"} and len(summary["cases"]) == 11
+        assert {"poses", "audio", "words"} <= set(summary["sets"]["full"]["fields"])  # its synthetic lake has no codes
         for name, info in summary["sets"].items():  # every case saw every window of its set
             assert info["windows"] > 0
             assert {c["windows"] for k, c in summary["cases"].items() if k.startswith(name + " |")} == {info["windows"]}
