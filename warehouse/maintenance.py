@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 
 from warehouse.lake import ALIAS, transaction, with_retry
 from warehouse.store import Warehouse
@@ -16,11 +17,24 @@ class MaintenanceReport:
     files_after: int
     expired: list[int]
     protected: list[int]
+    disk_before: int | None = None  # Parquet files under a local lake's data folder, older snapshots' included
+    disk_after: int | None = None
 
     @property
     def line(self) -> str:
-        return (f"maintain: {self.files_before} -> {self.files_after} data files; expired {len(self.expired)} "
-                f"snapshots; kept {len(self.protected)} that encoders were trained on")
+        disk = (f"; {self.disk_before} -> {self.disk_after} Parquet files on disk"
+                if self.disk_before is not None else "")
+        return (f"maintain: {self.files_before} -> {self.files_after} data files in the current tables (rows "
+                f"held in the catalog written out, files with deleted rows rewritten){disk}; expired "
+                f"{len(self.expired)} snapshots; kept {len(self.protected)} that encoders were trained on")
+
+
+def disk_file_count(wh: Warehouse) -> int | None:
+    """Parquet files under a local lake's data folder (what every snapshot still kept needs, and files not
+    yet cleaned up); None for a lake on S3."""
+    if not wh.location.is_local:
+        return None
+    return sum(1 for _ in Path(wh.location.data_path).rglob("*.parquet"))
 
 
 def data_file_count(wh: Warehouse) -> int:
@@ -64,7 +78,7 @@ def maintain(wh: Warehouse, keep_days: float = 7.0,
     """Merge small files and apply deletes, expire snapshots older than `keep_days` except protected ones,
     and delete the files no snapshot has needed for `grace_minutes`."""
     con = wh.connection()
-    before = data_file_count(wh)
+    before, disk_before = data_file_count(wh), disk_file_count(wh)
     _step(con, f"CALL ducklake_flush_inlined_data('{ALIAS}')")
     # every file with deleted rows written anew without them (a replaced take), first
     _step(con, f"CALL ducklake_rewrite_data_files('{ALIAS}', delete_threshold => 0.0)")
@@ -81,4 +95,5 @@ def maintain(wh: Warehouse, keep_days: float = 7.0,
         _step(con, f"CALL ducklake_expire_snapshots('{ALIAS}', versions => {expire})")
     _step(con, f"CALL ducklake_cleanup_old_files('{ALIAS}', older_than => "
                "now() - to_microseconds(CAST(? * 60e6 AS BIGINT)))", [float(grace_minutes)])
-    return MaintenanceReport(before, data_file_count(wh), expire, [p for p in protected if p in old])
+    return MaintenanceReport(before, data_file_count(wh), expire, [p for p in protected if p in old], disk_before,
+                             disk_file_count(wh))

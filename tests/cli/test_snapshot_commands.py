@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -66,6 +67,9 @@ def test_maintain_expires_old_snapshots_and_keeps_the_data(two_ingests, capsys):
     assert main(["maintain", "--warehouse", wh, "--keep-days", "0"]) == 0
     line = capsys.readouterr().out
     assert line.startswith("maintain: ") and "expired" in line
+    # the files on disk, not only the current tables' (those grow when rows held in the catalog are written out)
+    disk = re.search(r"(\d+) -> (\d+) Parquet files on disk", line)
+    assert disk and int(disk.group(2)) == sum(1 for _ in (two_ingests / "data").rglob("*.parquet")), line
     after = _json(capsys, ["snapshots", "--warehouse", wh, "--format", "json"])
     assert len(after) < len(before)
     assert _json(capsys, ["sql", "--warehouse", wh, "--format", "json",
