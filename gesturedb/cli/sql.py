@@ -45,7 +45,13 @@ def run(args: argparse.Namespace) -> int:
     """`gesturedb sql`: the result on stdout; a DuckDB error is one line on stderr."""
     from warehouse.catalog import query
 
+    import duckdb
+
     at_least("--max-rows", args.max_rows, 1)
+    statements = len(duckdb.extract_statements(args.query)) if args.query.strip() else 0
+    if statements > 1:  # DuckDB would run them all and return the last result only
+        raise ValueError(f"the query holds {statements} SQL statements; `gesturedb sql` runs one and prints its "
+                         "result: run them one at a time")
     wh = existing_warehouse(args.warehouse)
     print_result(query(wh, args.query, snapshot=args.snapshot, at=args.at), args.format, args.max_rows)
     return 0

@@ -56,6 +56,13 @@ def test_sql_errors_are_one_clear_line(small_warehouse, tmp_path, capsys):
     assert "gesturedb ingest" in capsys.readouterr().err
     # the catalog is opened read-only: the user's SQL cannot change it
     assert main(["sql", "--warehouse", str(small_warehouse / "wh"), "DROP VIEW takes"]) == 2
+    capsys.readouterr()
+    # one statement: two would print only the second's result
+    assert main(["sql", "--warehouse", str(small_warehouse / "wh"), "SELECT 1; SELECT 2"]) == 2
+    err = capsys.readouterr().err
+    assert "holds 2 SQL statements" in err and err.count("\n") == 1
+    assert main(["sql", "--warehouse", str(small_warehouse / "wh"), "SELECT 41 + 1 AS n;", "--format", "csv"]) == 0
+    assert capsys.readouterr().out.split() == ['"n"', "42"]
 
 
 def test_ingest_of_a_missing_folder_says_so(tmp_path, capsys, prefect_harness):
