@@ -35,7 +35,7 @@ MODES = ["full", "audio_only", "text_only", "no_phase", "random"]
 def _add_generate(sub) -> None:
     p = sub.add_parser("generate", help="gestures for new speech by motion matching, written as BVH",
                        description=GENERATE_DESCRIPTION)
-    add_warehouse_option(p, None)
+    add_warehouse_option(p)
     p.add_argument("--audio", required=True, type=Path, help="query speech (any length >= 0.5 s, any format)")
     p.add_argument("--textgrid", type=Path, help="its words; without one the text term is off")
     p.add_argument("--speaker", type=int, required=True, help="speaker whose database and skeleton to use")
@@ -44,7 +44,8 @@ def _add_generate(sub) -> None:
                    help="stick-figure MP4 of the generated motion with the query speech (a .gif name: a GIF of "
                         "the upper body, no sound)")
     p.add_argument("--split", default="train", help="database split (default: train)")
-    p.add_argument("--mode", choices=MODES, default="full")
+    p.add_argument("--mode", choices=MODES, default="full",
+                   help="full (QPGesture), or an ablation: audio_only, text_only, no_phase, random (default: full)")
     p.add_argument("--exclude-take", action="append", default=[], help="control mask: leave out a take")
     p.add_argument("--exclude-emotion", action="append", default=[], help="control mask: leave out an emotion")
     p.add_argument("--substitute", action="append", default=[], metavar="FROM:TO",
@@ -88,9 +89,9 @@ def _add_search_switches(p) -> None:
 def _add_evaluate(sub) -> None:
     p = sub.add_parser("evaluate", help="objective metrics by the GENEA, ReprGesture and BEAT protocols on a split",
                        description=EVALUATE_DESCRIPTION)
-    add_warehouse_option(p, None)
-    p.add_argument("--split", default="test")
-    p.add_argument("--speakers", type=speakers)
+    add_warehouse_option(p)
+    p.add_argument("--split", default="test", help="split whose takes are the queries (default: test)")
+    p.add_argument("--speakers", type=speakers, help="only these speaker ids, e.g. 2,10 (default: every speaker)")
     p.add_argument("--max-seconds", type=float, default=60.0, help="cut each query to this length")
     p.add_argument("--segment-seconds", type=float,
                    help="split each (cut) held-out range into queries of this length (default: one query per range)")

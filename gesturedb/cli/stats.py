@@ -5,7 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from gesturedb.cli.common import at_least, existing_warehouse, output_file, print_result
+from gesturedb.cli.common import add_warehouse_option, at_least, existing_warehouse, output_file, print_result
 
 DESCRIPTION = ("`stats codes --speaker 2 --top 15` prints a speaker's most frequent gesture codes (--plot draws the "
                "bar chart); `stats code 34 --plot pose.png` draws the mean pose of one code as a 3D stick figure; "
@@ -17,21 +17,21 @@ def add_parser(subparsers, command: str | None = None) -> None:
                               description=DESCRIPTION)
     stats = p.add_subparsers(dest="stats_command", required=True, metavar="WHAT")
     q = stats.add_parser("codes", help="a speaker's most frequent codes")
-    q.add_argument("--warehouse", required=True, type=Path)
-    q.add_argument("--speaker", type=int, required=True)
-    q.add_argument("--top", type=int, default=15)
+    add_warehouse_option(q)
+    q.add_argument("--speaker", type=int, required=True, help="speaker id whose codes are counted")
+    q.add_argument("--top", type=int, default=15, help="how many of the most frequent codes (default 15)")
     q.add_argument("--encoder", help="gesture encoder_id (default: newest)")
     q.add_argument("--plot", type=Path, help="write the bar chart to this PNG")
     q.set_defaults(run=run_codes, command_name="stats codes")
     q = stats.add_parser("code", help="the mean pose of one code")
-    q.add_argument("code", type=int)
-    q.add_argument("--warehouse", required=True, type=Path)
+    q.add_argument("code", type=int, help="the codebook index")
+    add_warehouse_option(q)
     q.add_argument("--speaker", type=int, help="skeleton to draw on (default: the speaker using the code most)")
     q.add_argument("--encoder", help="gesture encoder_id (default: newest)")
     q.add_argument("--plot", type=Path, help="write the 3D stick figure to this PNG")
     q.set_defaults(run=run_code, command_name="stats code")
     q = stats.add_parser("usage", help="codebook and audio-unit usage per encoder")
-    q.add_argument("--warehouse", required=True, type=Path)
+    add_warehouse_option(q)
     q.set_defaults(run=run_usage, command_name="stats usage")
 
 

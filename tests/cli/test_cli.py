@@ -1,6 +1,7 @@
 """The gesturedb command line: help texts, sql output and clear errors."""
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
 import subprocess
@@ -21,6 +22,21 @@ def test_every_subcommand_explains_itself():
     assert "--split-rule" in sub["ingest"].format_help() and "qpgesture" in sub["ingest"].format_help()
     assert "--rotation-convention" in sub["ingest"].format_help()
     assert "--cron" in sub["schedule"].format_help() and "prefect server start" in sub["schedule"].format_help()
+
+
+def _parsers(parser, name="gesturedb"):
+    """Every parser and subparser with its command path."""
+    yield name, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub_name, sub in action.choices.items():
+                yield from _parsers(sub, f"{name} {sub_name}")
+
+
+def test_every_option_and_argument_has_help_text():
+    missing = [f"{name} {a.option_strings or a.dest}" for name, p in _parsers(build_parser()) for a in p._actions
+               if not isinstance(a, (argparse._HelpAction, argparse._SubParsersAction)) and not (a.help or "").strip()]
+    assert missing == []
 
 
 def test_console_script_runs():
