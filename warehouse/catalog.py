@@ -101,12 +101,16 @@ STATS_MACROS = (
 
 
 
+# The partition key of per-take tables is no column of their specs (it is each Parquet file's folder)
+PARTITION_DOCS = {"speaker_id": "speaker id (BEAT: the take name's first number; GENEA and ZEGGS: the recipe's); "
+                                "the partition key of the table's Parquet files"}
+
 _THREAD = threading.local()  # read-only connections that `query` keeps, one per thread and lake
 
 
 def _catalog_digest() -> str:
     """What the catalog objects are: a new gesturedb version with other views or docs rebuilds them once."""
-    parts = [f"{n}:{s.version}:{s.doc}:{s.columns}" for n, s in TABLES.items()]
+    parts = [f"{n}:{s.version}:{s.doc}:{s.columns}" for n, s in TABLES.items()] + [str(PARTITION_DOCS)]
     parts += [f"{n}:{sql}" for n, sql in {**SUMMARY_VIEWS, **STATS_VIEWS}.items()]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
@@ -131,6 +135,9 @@ def _create_objects(con: duckdb.DuckDBPyConnection, digest: str) -> None:
         con.execute(f"COMMENT ON TABLE {ALIAS}.\"{name}\" IS '{sql_quote(f'{spec.doc} (schema v{spec.version})')}'")
         for col, _, doc in spec.columns:
             con.execute(f"COMMENT ON COLUMN {ALIAS}.\"{name}\".\"{col}\" IS '{sql_quote(doc)}'")
+        if spec.partition:  # a real column in the lake, documented with the rest
+            con.execute(f"COMMENT ON COLUMN {ALIAS}.\"{name}\".\"{spec.partition}\" IS "
+                        f"'{sql_quote(PARTITION_DOCS[spec.partition])}'")
     for name, sql in {**SUMMARY_VIEWS, **STATS_VIEWS}.items():
         con.execute(f"CREATE OR REPLACE VIEW {ALIAS}.{name} AS {sql}")
     con.execute(f"CREATE OR REPLACE TABLE {ALIAS}.schema_versions (table_name VARCHAR, version INTEGER, doc VARCHAR)")

@@ -314,6 +314,10 @@ def test_empty_tables_have_typed_views(tmp_path):
         comment = con.execute("SELECT comment FROM duckdb_tables() WHERE database_name = 'lake' AND table_name = ?",
                               [name]).fetchone()[0]
         assert comment == f"{spec.doc} (schema v{spec.version})", name
+        # every column documented, the partition key too (DuckDB has no comments on a view's columns)
+        undocumented = con.execute("SELECT column_name FROM duckdb_columns() WHERE database_name = 'lake' AND "
+                                   "table_name = ? AND coalesce(comment, '') = ''", [name]).fetchall()
+        assert undocumented == [], (name, undocumented)
     # and by hand, for the column the encoders read: 15 joints x 3 x 3 float32 per frame, a plain list here
     assert dict((r[0], r[1]) for r in con.sql("DESCRIBE poses").fetchall())["rotmat"] == "FLOAT[]"
     for view in {**SUMMARY_VIEWS, **STATS_VIEWS}:  # every ready view runs on the empty lake, every column typed
