@@ -191,6 +191,19 @@ def check_split(wh, split: str, speaker_ids: list[int] | None) -> None:
 
 
 # --- output -------------------------------------------------------------------------------------------
+TABLE_WIDTH = 200  # characters of a printed table
+
+
+def _rendered_width(table, max_rows: int) -> int:
+    """About how wide DuckDB's box table of `table` is: each column as wide as its name or widest shown value."""
+    shown = table.slice(0, max_rows)
+    widths = []
+    for name, col in zip(shown.column_names, shown.columns):
+        values = [len(str(v)) for v in col.to_pylist()[:max_rows]]
+        widths.append(max([len(name), len(str(col.type)), *values]) + 3)  # padding and the separator
+    return sum(widths) + 1
+
+
 def print_result(table, fmt: str, max_rows: int) -> None:
     """An Arrow table on stdout as a DuckDB box table, CSV or JSON."""
     if fmt == "csv":
@@ -206,4 +219,7 @@ def print_result(table, fmt: str, max_rows: int) -> None:
 
         con = duckdb.connect()
         con.register("result", table)
-        con.sql("SELECT * FROM result").show(max_rows=max_rows, max_width=200)
+        con.sql("SELECT * FROM result").show(max_rows=max_rows, max_width=TABLE_WIDTH)
+        if _rendered_width(table, max_rows) > TABLE_WIDTH:  # DuckDB leaves out middle columns to fit the width
+            print(f"({table.num_columns} columns; some are left out above to fit {TABLE_WIDTH} characters: "
+                  "--format csv or --format json shows every one)")

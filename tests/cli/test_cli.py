@@ -102,3 +102,15 @@ def test_schedule_builds_a_cron_deployment_of_ingest():
     assert dep.parameters == {"source": "/data/beat", "warehouse": "/wh", "speakers": [2, 10],
                               "split_rule": "qpgesture", "maintain_keep_days": 7.0}
     assert dep.flow_name == "ingest"
+
+
+def test_a_table_too_wide_to_print_says_how_to_see_every_column(small_warehouse, capsys):
+    wh = str(small_warehouse / "wh")
+    assert main(["report", "alignment", "--warehouse", wh, "--no-plot"]) == 0
+    out = capsys.readouterr().out
+    assert "18 columns; some are left out above to fit 200 characters: --format csv" in out
+    assert main(["report", "alignment", "--warehouse", wh, "--no-plot", "--format", "csv"]) == 0
+    header = capsys.readouterr().out.splitlines()[0].split(",")
+    assert len(header) == 18 and "some are left out" not in header[-1]
+    assert main(["sql", "--warehouse", wh, "SELECT 1 AS n"]) == 0  # a narrow table: no note
+    assert "left out" not in capsys.readouterr().out
