@@ -42,14 +42,15 @@ def _rows_of(flat: pa.Array, width: int) -> pa.ListArray:
 
 
 def pcm_chunks(samples: np.ndarray) -> pa.BinaryArray:
-    """Float samples as int16 little-endian PCM, AUDIO_CHUNK_SAMPLES per value (the last one shorter)."""
+    """Float samples as int16 little-endian PCM, AUDIO_CHUNK_SAMPLES per value (the last one shorter; no samples:
+    one empty value)."""
     pcm = np.clip(np.rint(np.asarray(samples, np.float32) * PCM_SCALE), -PCM_SCALE, PCM_SCALE - 1).astype("<i2")
     n = len(pcm)
     bounds = np.minimum(np.arange(0, n + AUDIO_CHUNK_SAMPLES, AUDIO_CHUNK_SAMPLES), n)
     if n and bounds[-2] == n:  # n a multiple of the chunk: no empty last chunk
         bounds = bounds[:-1]
-    if not n:
-        bounds = np.zeros(1, np.int64)
+    if not n:  # one empty row: the lake holds this take's audio (none), so no later run takes it for missing
+        bounds = np.zeros(2, np.int64)
     offsets = pa.py_buffer((bounds * 2).astype(np.int32).tobytes())
     return pa.BinaryArray.from_buffers(pa.binary(), len(bounds) - 1, [None, offsets, pa.py_buffer(pcm.tobytes())])
 
