@@ -263,7 +263,7 @@ def main() -> None:
         if args.quick:  # the smoke run: the full field set alone (it holds poses too); each case starts workers
             del sets["poses"]
         print(f"warehouse: {wh.root}" + (f" (built in {build_s:.1f} s)" if not args.warehouse else ""))
-        targets_out, cases, summary = {}, [], {}
+        cases, summary = [], {}
 
         def loader(ds, workers: int, **kw) -> DataLoader:
             return window_loader(ds, batch_size=args.batch, num_workers=workers, **kw)

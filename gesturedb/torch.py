@@ -13,7 +13,7 @@ they train changes nothing they read. Fields, shapes and the window grid are des
 
 By default (`cache=None`: on for a local lake) the constructor builds, once per key, a cache of the split's
 fields (`warehouse/window_cache.py`: one memory-mapped .npy file per field, filled by WindowReader), and a batch
-is one np.take per field from it, written straight into shared memory in a worker. `cache=False` reads every
+is one np.take per field from it, cut in the process that iterates. `cache=False` reads every
 batch from the lake as before: one range query per table (`__getitems__`), or record batches per take range
 (`WindowStream`, mixed through a buffer of `buffer` windows).
 

@@ -185,6 +185,7 @@ def test_persistent_workers_get_each_epoch_of_a_cached_stream(encoded_warehouse,
     assert np.array_equal(got["poses"].numpy(), expect["poses"]) and np.array_equal(got["codes"].numpy(), expect["codes"])
 
 
+@pytest.mark.slow
 def test_an_unguarded_script_works_cached_and_gets_one_line_uncached(encoded_warehouse, cached, tmp_path):
     _, wh, _, _ = encoded_warehouse
     _, root = cached

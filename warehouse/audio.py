@@ -11,17 +11,12 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.contract import AUDIO_CHUNK_SAMPLES, PCM_SCALE
-from warehouse.lake import ALIAS
-from warehouse.location import sql_quote
+from warehouse.lake import table_ref
+from warehouse.location import sql_list, sql_quote
 
 
 class AudioNotStored(ValueError):
     """A take whose audio the lake does not hold: it was ingested by a gesturedb that kept only the file's path."""
-
-
-def _ref(snapshot: int | None, alias: str = "") -> str:
-    ref = f'{ALIAS}."audio_pcm" {alias}'.rstrip()
-    return ref if snapshot is None else f"{ref} AT (VERSION => {int(snapshot)})"
 
 
 def not_stored(take_ids: list[str], where: str) -> AudioNotStored:
@@ -54,9 +49,9 @@ def take_samples(con: duckdb.DuckDBPyConnection, take_ids: list[str], snapshot: 
     """Every sample of each take (float32, as decoded at ingest, before the overlap rule's cut)."""
     if not take_ids:
         return {}
-    ids = ", ".join(f"'{sql_quote(t)}'" for t in take_ids)
-    t = _query(con, f"SELECT take_id, pcm FROM {_ref(snapshot)} WHERE take_id IN ({ids}) ORDER BY take_id, chunk",
-               where, take_ids)
+    ids = sql_list(take_ids)
+    t = _query(con, f"SELECT take_id, pcm FROM {table_ref('audio_pcm', snapshot)} WHERE take_id IN ({ids}) "
+                    "ORDER BY take_id, chunk", where, take_ids)
     names = t.column("take_id").to_numpy(zero_copy_only=False)
     missing = sorted(set(take_ids) - set(names.tolist()))
     if missing:
@@ -81,9 +76,10 @@ def range_samples(con: duckdb.DuckDBPyConnection, take_ids: list[str], starts: n
     first, last = starts // AUDIO_CHUNK_SAMPLES, (starts + n - 1) // AUDIO_CHUNK_SAMPLES
     pairs = sorted({(t, int(c)) for t, a, b in zip(take_ids, first, last) for c in range(a, b + 1)})
     values = ", ".join(f"('{sql_quote(t)}', {c})" for t, c in pairs)
-    ids = ", ".join(f"'{sql_quote(t)}'" for t in sorted(set(take_ids)))
-    t = _query(con, f"SELECT a.take_id, a.chunk, a.pcm FROM {_ref(snapshot, 'a')} JOIN (VALUES {values}) v(take_id, chunk) "
-                    f"USING (take_id, chunk) WHERE a.take_id IN ({ids})", where, list(take_ids))
+    ids = sql_list(sorted(set(take_ids)))
+    t = _query(con, f"SELECT a.take_id, a.chunk, a.pcm FROM {table_ref('audio_pcm', snapshot, 'a')} "
+                    f"JOIN (VALUES {values}) v(take_id, chunk) USING (take_id, chunk) WHERE a.take_id IN ({ids})",
+               where, list(take_ids))
     have = {(tid, int(c)): i for i, (tid, c) in enumerate(zip(t.column("take_id").to_pylist(),
                                                                 t.column("chunk").to_pylist()))}
     stored = {tid for tid, _ in have}
@@ -105,7 +101,7 @@ def range_samples(con: duckdb.DuckDBPyConnection, take_ids: list[str], starts: n
 def has_audio(con: duckdb.DuckDBPyConnection, take_ids: list[str] | None = None) -> set[str]:
     """The takes (of `take_ids`, or all) whose samples the lake holds now."""
     try:
-        rows = con.execute(f'SELECT DISTINCT take_id FROM {ALIAS}."audio_pcm"').fetchall()
+        rows = con.execute(f"SELECT DISTINCT take_id FROM {table_ref('audio_pcm')}").fetchall()
     except duckdb.CatalogException:
         return set()
     found = {r[0] for r in rows}

@@ -50,6 +50,12 @@ def extension_path(name: str) -> Path:
     return path
 
 
+def table_ref(table: str, snapshot: int | None = None, alias: str = "") -> str:
+    """A lake table, qualified so that cursors (which have no USE) find it too; as it was at `snapshot` if given."""
+    ref = f'{ALIAS}."{table}" {alias}'.rstrip()
+    return ref if snapshot is None else f"{ref} AT (VERSION => {int(snapshot)})"
+
+
 def load_extensions(con: duckdb.DuckDBPyConnection, names: tuple[str, ...]) -> None:
     """LOAD each extension from its wheel; nothing is downloaded."""
     for name in names:

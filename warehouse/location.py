@@ -170,3 +170,9 @@ class S3Settings:
 def sql_quote(text: str) -> str:
     """Text for inside a single-quoted SQL string."""
     return text.replace("'", "''")
+
+
+def sql_list(values) -> str:
+    """Quoted SQL string literals, comma-separated: a literal IN list lets DuckLake skip files and row groups
+    by their statistics, where a bound list parameter does not."""
+    return ", ".join(f"'{sql_quote(str(v))}'" for v in values)

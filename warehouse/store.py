@@ -17,7 +17,7 @@ import pyarrow as pa
 from schemas import TABLES, table_spec
 from schemas.tables import DERIVED_TABLES, SUMMARY_TABLES
 from warehouse.lake import Replace, commit, connect_lake
-from warehouse.location import LakeLocation, read_lake_file, sql_quote, write_lake_file
+from warehouse.location import LakeLocation, read_lake_file, sql_list, sql_quote, write_lake_file
 from warehouse.summaries import summaries_of
 
 PER_TAKE_TABLES = tuple(n for n, t in TABLES.items() if t.per_take)
@@ -49,10 +49,6 @@ def _concat(parts: list[pa.Table], empty: pa.Table) -> pa.Table:
     """The rows of several takes as one table."""
     full = [p for p in parts if p.num_rows]
     return pa.concat_tables(full) if full else empty
-
-
-def _sql_list(values: list[str]) -> str:
-    return ", ".join(f"'{sql_quote(v)}'" for v in values)
 
 
 # One connection per thread and lake: opening one loads extensions and attaches (~0.2 s), and a DuckDB
@@ -166,12 +162,12 @@ class Warehouse:
         con = self.connection(create=True)
 
         def decide() -> list[Replace]:
-            ids = _sql_list([t.take_id for t in takes])
+            ids = sql_list([t.take_id for t in takes])
             stored = {r[0] for r in con.execute(f"SELECT take_id FROM takes WHERE take_id IN ({ids})").fetchall()}
             again = [t for t in takes if t.take_id in stored]
             # rows of a take live in per-take tables only beside its takes row, and encoder rows only for a take
             # that was stored: a take that is not there yet has nothing to delete anywhere
-            where = f"take_id IN ({_sql_list([t.take_id for t in again])})" if again else None
+            where = f"take_id IN ({sql_list([t.take_id for t in again])})" if again else None
             changes = [Replace(name, rows[name], where) for name in PER_TAKE_TABLES]
             if again:
                 stale = " OR ".join(f"(take_id = '{sql_quote(t.take_id)}' AND take_commit_id <> '{sql_quote(t.commit_id)}')"

@@ -43,8 +43,8 @@ from pipeline.contract import (
 )
 from warehouse.audio import not_stored, range_samples, take_samples
 from warehouse.features import TakeInfo
-from warehouse.lake import ALIAS, check_snapshot, connect_lake, current_snapshot
-from warehouse.location import LakeLocation, sql_quote
+from warehouse.lake import check_snapshot, connect_lake, current_snapshot, table_ref
+from warehouse.location import LakeLocation, sql_list, sql_quote
 from warehouse.models import EncoderRecord, find_encoder
 from warehouse.store import Warehouse
 
@@ -82,11 +82,6 @@ TABLE_FIELDS = {
 }
 
 
-def _ref(table: str, snapshot: int, alias: str = "") -> str:
-    """A lake table as it was at `snapshot`, qualified so that cursors (which have no USE) find it too."""
-    return f'{ALIAS}."{table}" {alias} AT (VERSION => {int(snapshot)})'
-
-
 def _literal(value, sql_type: str) -> str:
     if sql_type == "VARCHAR":
         return f"'{sql_quote(str(value))}'"
@@ -101,11 +96,6 @@ def _rows_sql(columns: dict[str, tuple[str, list]]) -> str:
     rows = zip(*([_literal(v, sql_type) for v in values] for sql_type, values in columns.values()))
     values = ", ".join("(" + ", ".join(row) + ")" for row in rows)
     return f"(SELECT * FROM (VALUES {values}) AS v({', '.join(columns)}))"
-
-
-def _in_list(values: list[str]) -> str:
-    """Literal SQL strings: a literal IN list lets DuckDB skip files and row groups by their take_id stats."""
-    return ", ".join(f"'{sql_quote(v)}'" for v in values)
 
 
 # --- vocabulary ---------------------------------------------------------------------------------------
@@ -273,19 +263,19 @@ def build_index(warehouse: Warehouse | str | Path, split: str = "train", speaker
 
 def _segments(con, wh: Warehouse, split: str, speakers, snap: int) -> tuple[list[TakeInfo], np.ndarray]:
     """The split's takes and their frame ranges [f0, f1) at 60 fps, rounded as features.split_segments does."""
-    known = [r[0] for r in con.execute(f"SELECT DISTINCT split FROM {_ref('splits', snap)} ORDER BY 1").fetchall()]
+    known = [r[0] for r in con.execute(f"SELECT DISTINCT split FROM {table_ref('splits', snap)} ORDER BY 1").fetchall()]
     if split not in known:
         raise ValueError(f"no split {split!r} in {wh.root} at snapshot {snap}; it has {', '.join(known) or 'none'}")
     sql = (f"SELECT t.take_id, t.speaker_id, t.commit_id, t.n_frames, t.duration_s, s.start_s, s.end_s "
-           f"FROM {_ref('splits', snap, 's')} JOIN {_ref('takes', snap, 't')} USING (take_id) WHERE s.split = ?")
+           f"FROM {table_ref('splits', snap, 's')} JOIN {table_ref('takes', snap, 't')} USING (take_id) WHERE s.split = ?")
     params: list = [split]
     if speakers:
         sql += " AND list_contains(?, t.speaker_id)"
         params.append([int(s) for s in speakers])
     rows = con.execute(sql + " ORDER BY t.take_id, s.start_s", params).fetchall()
     if not rows:
-        have = [r[0] for r in con.execute(f"SELECT DISTINCT t.speaker_id FROM {_ref('splits', snap, 's')} JOIN "
-                                          f"{_ref('takes', snap, 't')} USING (take_id) WHERE s.split = ? ORDER BY 1",
+        have = [r[0] for r in con.execute(f"SELECT DISTINCT t.speaker_id FROM {table_ref('splits', snap, 's')} JOIN "
+                                          f"{table_ref('takes', snap, 't')} USING (take_id) WHERE s.split = ? ORDER BY 1",
                                           [split]).fetchall()]
         whose = f"of speakers {list(speakers)}" if speakers else "committed"
         raise ValueError(f"split {split!r} of {wh.root} at snapshot {snap} has no takes {whose}; its speakers are "
@@ -315,13 +305,13 @@ def _windows(segments: np.ndarray, window: int, stride: int) -> tuple[np.ndarray
 
 def _pose_dim(con, index: WindowIndex) -> int:
     """Values per pose row of the index's takes: their joint map's (BEAT's before takes named joint maps)."""
-    columns = {d[0] for d in con.execute(f"SELECT * FROM {_ref('takes', index.snapshot)} LIMIT 0").description}
+    columns = {d[0] for d in con.execute(f"SELECT * FROM {table_ref('takes', index.snapshot)} LIMIT 0").description}
     if "joint_map" not in columns:
         return POSE_DIM
     try:
-        rows = con.execute(f"SELECT DISTINCT t.joint_map, j.pose_dim FROM {_ref('takes', index.snapshot, 't')} "
-                           f"LEFT JOIN {_ref('joint_maps', index.snapshot, 'j')} USING (joint_map) "
-                           f"WHERE t.take_id IN ({_in_list([t.take_id for t in index.takes])})").fetchall()
+        rows = con.execute(f"SELECT DISTINCT t.joint_map, j.pose_dim FROM {table_ref('takes', index.snapshot, 't')} "
+                           f"LEFT JOIN {table_ref('joint_maps', index.snapshot, 'j')} USING (joint_map) "
+                           f"WHERE t.take_id IN ({sql_list([t.take_id for t in index.takes])})").fetchall()
     except duckdb.CatalogException:  # a lake from before joint maps: every take is BEAT's
         return POSE_DIM
     dims = {name: POSE_DIM if dim is None else int(dim) for name, dim in rows}
@@ -342,7 +332,7 @@ def _encoders(con, wh: Warehouse, index: WindowIndex, asked: dict[str, str]) -> 
     if not derived:
         return {}
     rows = con.execute(f"SELECT encoder_id, kind, profile, config_json, n_codes, created_at "
-                       f"FROM {_ref('encoders', index.snapshot)}").fetchall()
+                       f"FROM {table_ref('encoders', index.snapshot)}").fetchall()
     known = sorted((EncoderRecord(encoder_id=r[0], kind=r[1], profile=r[2], config=json.loads(r[3] or "{}"),
                                   n_codes=r[4], created_at=r[5]) for r in rows), key=lambda e: e.created_at)
     out = {}
@@ -368,7 +358,7 @@ def _check_rows(con, index: WindowIndex, name: str, encoder_id: str) -> None:
                        "commit_id": ("VARCHAR", [t.commit_id for t in index.takes]), "need": ("BIGINT", need.tolist())})
     have = con.execute(
         f'SELECT n.take_id, n.need, count(x.take_id) FROM {takes} n LEFT JOIN '
-        f'{_ref(spec.table, index.snapshot, "x")} ON x.take_id = n.take_id AND x.take_commit_id = n.commit_id '
+        f'{table_ref(spec.table, index.snapshot, "x")} ON x.take_id = n.take_id AND x.take_commit_id = n.commit_id '
         f'AND x.encoder_id = ? AND x."{spec.position}" < n.need WHERE n.need > 0 GROUP BY ALL ORDER BY 1',
         [encoder_id]).fetchall()
     short = [take_id for take_id, n, got in have if got < n]
@@ -382,8 +372,8 @@ def _check_audio(con, index: WindowIndex) -> None:
     """Every take of the index has its samples in the lake at the index's snapshot (else how to store them)."""
     names = [t.take_id for t in index.takes]
     try:
-        rows = con.execute(f"SELECT DISTINCT take_id FROM {_ref('audio_pcm', index.snapshot)} "
-                           f"WHERE take_id IN ({_in_list(names)})").fetchall()
+        rows = con.execute(f"SELECT DISTINCT take_id FROM {table_ref('audio_pcm', index.snapshot)} "
+                           f"WHERE take_id IN ({sql_list(names)})").fetchall()
     except duckdb.CatalogException:  # a snapshot from before the lake held audio
         rows = []
     missing = sorted(set(names) - {r[0] for r in rows})
@@ -396,9 +386,9 @@ def _split_vocabulary(con, index: WindowIndex) -> Vocabulary:
     seg = index.segments
     ranges = _rows_sql({"take_id": ("VARCHAR", [index.takes[i].take_id for i in seg[:, 0]]),
                         "t0": ("DOUBLE", (seg[:, 1] / FPS).tolist()), "t1": ("DOUBLE", (seg[:, 2] / FPS).tolist())})
-    words = con.execute(f"SELECT DISTINCT w.word FROM {_ref('words', index.snapshot, 'w')} "
+    words = con.execute(f"SELECT DISTINCT w.word FROM {table_ref('words', index.snapshot, 'w')} "
                         f"JOIN {ranges} r ON w.take_id = r.take_id AND w.end_s > r.t0 AND w.start_s < r.t1 "
-                        f"WHERE w.take_id IN ({_in_list([t.take_id for t in index.takes])})").fetchall()
+                        f"WHERE w.take_id IN ({sql_list([t.take_id for t in index.takes])})").fetchall()
     return Vocabulary.from_words(w[0] for w in words)
 
 
@@ -540,13 +530,13 @@ class WindowReader:
         cols = ", ".join(f'x."{c}"' for c in spec.columns)
         pos = f'x."{spec.position}"'
         names = sorted({ix.takes[t].take_id for t in takes})
-        sql = (f"SELECT w.slot, {cols} FROM {_ref(spec.table, ix.snapshot, 'x')} JOIN {batch} w "
+        sql = (f"SELECT w.slot, {cols} FROM {table_ref(spec.table, ix.snapshot, 'x')} JOIN {batch} w "
                f"ON x.take_id = w.take_id AND {pos} >= w.f0 // {spec.unit} AND {pos} < w.f1 // {spec.unit}")
         params: list = []
         if spec.group:
             sql += " AND x.take_commit_id = w.commit_id"
         # the literal filters are pushed into the scan: files and row groups of other takes are skipped
-        sql += (f" WHERE x.take_id IN ({_in_list(names)}) AND {pos} >= {int(starts.min()) // spec.unit} "
+        sql += (f" WHERE x.take_id IN ({sql_list(names)}) AND {pos} >= {int(starts.min()) // spec.unit} "
                 f"AND {pos} < {(int(starts.max()) + ix.window) // spec.unit}")
         if spec.group:
             sql += " AND x.encoder_id = ?"
@@ -573,9 +563,9 @@ class WindowReader:
         window_take = np.array([ix.takes[t].take_id for t in takes], dtype=object)
         names = sorted(set(window_take))
         t = self.con.execute(
-            f"SELECT DISTINCT x.take_id, x.start_s, x.end_s, x.word FROM {_ref('words', ix.snapshot, 'x')} "
+            f"SELECT DISTINCT x.take_id, x.start_s, x.end_s, x.word FROM {table_ref('words', ix.snapshot, 'x')} "
             f"JOIN {batch} w ON x.take_id = w.take_id AND x.end_s > w.f0 / {FPS} AND x.start_s < w.f1 / {FPS} "
-            f"WHERE x.take_id IN ({_in_list(names)}) ORDER BY x.take_id, x.start_s").fetchnumpy()
+            f"WHERE x.take_id IN ({sql_list(names)}) ORDER BY x.take_id, x.start_s").fetchnumpy()
         ids = ix.vocabulary.ids(t["word"])
         row_take = np.asarray(t["take_id"], dtype=object)
         out = np.zeros(frames.shape, np.int64)
@@ -630,7 +620,7 @@ class WindowReader:
         ix = self.index
         cols = ", ".join(f'"{c}"' for c in spec.columns)
         pos = f'"{spec.position}"'
-        sql = (f"SELECT {pos}, {cols} FROM {_ref(spec.table, ix.snapshot)} WHERE take_id = ? "
+        sql = (f"SELECT {pos}, {cols} FROM {table_ref(spec.table, ix.snapshot)} WHERE take_id = ? "
                f"AND {pos} >= ? AND {pos} < ?")
         params: list = [info.take_id, g0 // spec.unit, g1 // spec.unit]
         if spec.group:
@@ -640,7 +630,7 @@ class WindowReader:
 
     def _segment_words(self, take: int, g0: int, g1: int) -> np.ndarray:
         ix = self.index
-        t = self.con.execute(f"SELECT start_s, end_s, word FROM {_ref('words', ix.snapshot)} WHERE take_id = ? "
+        t = self.con.execute(f"SELECT start_s, end_s, word FROM {table_ref('words', ix.snapshot)} WHERE take_id = ? "
                              "AND end_s > ? AND start_s < ? ORDER BY start_s",
                              [ix.takes[take].take_id, g0 / FPS, g1 / FPS]).fetchnumpy()
         step = 1 if ix.words_per == "frame" else FRAMES_PER_CODE

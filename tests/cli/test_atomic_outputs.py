@@ -70,6 +70,7 @@ def trained_not_encoded(encoded_warehouse):
 
 # ------------------------------------------------------------------------------------------------ export
 
+@pytest.mark.slow
 def test_an_export_refused_for_missing_codes_leaves_no_folder_and_the_retry_needs_no_force(trained_not_encoded,
                                                                                             tmp_path):
     wh, ids, snapshot = trained_not_encoded

@@ -81,6 +81,7 @@ def test_a_folder_of_another_dataset_is_refused_in_a_second_without_prefect(tmp_
     assert not (tmp_path / "wh").exists()
 
 
+@pytest.mark.slow
 def test_a_no_op_reingest_reuses_the_shared_server_quietly(ingested):
     state = Path(os.environ.get("PREFECT_HOME", "~/.prefect")).expanduser() / "gesturedb-server" / "server.json"
     server = json.loads(state.read_text())

@@ -83,6 +83,7 @@ def test_a_take_whose_rows_cannot_commit_fails_alone(tmp_path):
     assert [e[0] for e in errors] == [bad.rows.take_id] and "words" in errors[0][1]
 
 
+@pytest.mark.slow
 def test_a_rerun_trusts_unchanged_stat_and_rereads_a_touched_file(tmp_path, prefect_harness):
     from flows.ingest import run_ingest
 

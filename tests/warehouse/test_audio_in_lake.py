@@ -59,6 +59,7 @@ def test_stored_samples_are_the_source_pcm_exactly(ingested):
     assert all(p[0].startswith("/") for p in paths)  # recorded sources are absolute
 
 
+@pytest.mark.slow
 def test_moved_warehouse_without_sources_trains_encodes_exports_and_feeds_audio(ingested, tmp_path):
     from flows.encode import run_encode
     from flows.train import run_train
@@ -96,6 +97,7 @@ def test_moved_warehouse_without_sources_trains_encodes_exports_and_feeds_audio(
         shutil.move(hidden, root / "src")
 
 
+@pytest.mark.slow
 def test_train_at_a_snapshot_ignores_a_changed_source_wav(ingested, tmp_path):
     from flows.ingest import run_ingest
     from flows.train import run_train
