@@ -15,75 +15,7 @@ from schemas import TABLES
 from warehouse.lake import ALIAS, ensure_tables, transaction, with_retry
 from warehouse.location import sql_quote
 from warehouse.store import Warehouse
-
-# Ready-made views for the questions users ask first; documented in the README.
-SUMMARY_VIEWS = {
-    "split_minutes": """
-        SELECT t.speaker_id, t.speaker_name, s.split, count(DISTINCT t.take_id) AS takes,
-               round(sum(s.end_s - s.start_s) / 60, 3) AS minutes
-        FROM takes t JOIN splits s USING (take_id)
-        GROUP BY ALL ORDER BY t.speaker_id, s.split""",
-    "speaker_minutes": """
-        SELECT speaker_id, speaker_name, count(*) AS takes, round(sum(duration_s) / 60, 3) AS minutes,
-               sum(n_frames) AS frames_60fps, count(*) FILTER (audio_mismatch) AS audio_mismatches
-        FROM takes GROUP BY ALL ORDER BY speaker_id""",
-    # Lengths that don't match: per take, what motion, audio and words last, what the BVH header says, and the cut
-    "alignment": """
-        SELECT t.take_id, t.speaker_id, coalesce(t.dataset, 'beat') AS dataset, t.source_fps,
-               t.source_frame_time, t.source_frames, t.header_frames, t.header_frames - t.source_frames AS header_extra,
-               round(t.motion_s, 4) AS motion_s, round(t.header_motion_s, 4) AS header_motion_s,
-               round(t.audio_duration_s, 4) AS audio_s, round(t.words_duration_s, 4) AS words_s,
-               round(t.audio_duration_s - t.motion_s, 4) AS audio_minus_motion_s,
-               round(t.words_duration_s - t.motion_s, 4) AS words_minus_motion_s,
-               round(t.source_frames / nullif(t.audio_duration_s, 0), 3) AS implied_fps,
-               t.overlap, round(t.duration_s, 4) AS cut_s, t.audio_mismatch
-        FROM takes t ORDER BY t.speaker_id, t.take_id""",
-    "error_summary": """
-        SELECT severity, stage, error_class, count(*) AS events, count(DISTINCT take_id) AS takes,
-               max("at") AS last_at, any_value(message) AS example
-        FROM ingest_errors GROUP BY ALL ORDER BY severity, events DESC""",
-    "open_errors": """
-        SELECT e.* FROM ingest_errors e
-        WHERE e.severity = 'error'
-          AND NOT EXISTS (SELECT 1 FROM takes t WHERE t.take_id = e.take_id AND t.ingested_at > e."at")
-        ORDER BY e."at" DESC""",
-}
-
-
-# Code statistics (issue: SQL inspection of encoders). Every view keeps encoder_id so versions sit side by side.
-STATS_VIEWS = {
-    "latest_encoders": """
-        SELECT * FROM encoders QUALIFY row_number() OVER (PARTITION BY kind ORDER BY created_at DESC) = 1""",
-    "code_histogram": """
-        SELECT speaker_id, encoder_id, code, count(*) AS n,
-               count(*) / sum(count(*)) OVER (PARTITION BY speaker_id, encoder_id) AS frac,
-               row_number() OVER (PARTITION BY speaker_id, encoder_id ORDER BY count(*) DESC, code) AS rank
-        FROM gesture_codes GROUP BY speaker_id, encoder_id, code""",
-    "codebook_usage": """
-        WITH counts AS (SELECT encoder_id, code, count(*) AS n FROM gesture_codes GROUP BY encoder_id, code),
-             p AS (SELECT encoder_id, code, n, n / sum(n) OVER (PARTITION BY encoder_id) AS p FROM counts)
-        SELECT p.encoder_id, any_value(e.n_codes) AS n_codes, count(*) AS used_codes,
-               any_value(e.n_codes) - count(*) AS dead_codes, round(count(*) / any_value(e.n_codes), 4) AS usage,
-               round(exp(-sum(p * ln(p))), 3) AS perplexity, CAST(sum(n) AS BIGINT) AS units
-        FROM p JOIN encoders e USING (encoder_id) GROUP BY p.encoder_id""",
-    # from the per-take counts (audio_unit_counts), not from every 10 ms step of audio_units
-    "audio_unit_histogram": """
-        SELECT encoder_id, CAST("group" AS INTEGER) AS "group", unit, sum(n) AS n
-        FROM audio_unit_counts GROUP BY encoder_id, "group", unit""",
-    "audio_unit_usage": """
-        WITH h AS (SELECT encoder_id, "group", unit, n, n / sum(n) OVER (PARTITION BY encoder_id, "group") AS p
-                   FROM audio_unit_histogram)
-        SELECT encoder_id, "group", count(*) AS used_units, round(exp(-sum(p * ln(p))), 3) AS perplexity
-        FROM h GROUP BY encoder_id, "group"
-        ORDER BY encoder_id, "group" """,
-    # from the per-take sums (phase_stats), not from every frame of phase
-    "phase_amplitude": """
-        SELECT speaker_id, encoder_id, CAST(channel AS BIGINT) AS channel,
-               sum(amplitude_sum) / sum(frames) AS mean_amplitude,
-               sum(frequency_sum) / sum(frames) AS mean_frequency_hz, sum(offset_sum) / sum(frames) AS mean_offset
-        FROM phase_stats GROUP BY speaker_id, encoder_id, channel
-        ORDER BY speaker_id, encoder_id, channel""",
-}
+from warehouse.views import CATALOG_TABLES, VIEWS
 
 STATS_MACROS = (
     # top_codes(2, 15): a speaker's most frequent codes under the newest gesture VQ-VAE.
@@ -111,7 +43,7 @@ _THREAD = threading.local()  # read-only connections that `query` keeps, one per
 def _catalog_digest() -> str:
     """What the catalog objects are: a new gesturedb version with other views or docs rebuilds them once."""
     parts = [f"{n}:{s.version}:{s.doc}:{s.columns}" for n, s in TABLES.items()] + [str(PARTITION_DOCS)]
-    parts += [f"{n}:{sql}" for n, sql in {**SUMMARY_VIEWS, **STATS_VIEWS}.items()]
+    parts += [f"{v}" for v in VIEWS.values()] + [str(CATALOG_TABLES)]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
@@ -138,14 +70,48 @@ def _create_objects(con: duckdb.DuckDBPyConnection, digest: str) -> None:
         if spec.partition:  # a real column in the lake, documented with the rest
             con.execute(f"COMMENT ON COLUMN {ALIAS}.\"{name}\".\"{spec.partition}\" IS "
                         f"'{sql_quote(PARTITION_DOCS[spec.partition])}'")
-    for name, sql in {**SUMMARY_VIEWS, **STATS_VIEWS}.items():
-        con.execute(f"CREATE OR REPLACE VIEW {ALIAS}.{name} AS {sql}")
-    con.execute(f"CREATE OR REPLACE TABLE {ALIAS}.schema_versions (table_name VARCHAR, version INTEGER, doc VARCHAR)")
-    con.executemany(f"INSERT INTO {ALIAS}.schema_versions VALUES (?, ?, ?)",
-                    [(n, s.version, s.doc) for n, s in TABLES.items()])
-    con.execute(f"CREATE OR REPLACE TABLE {ALIAS}.catalog_digest (digest VARCHAR)")
+    for v in VIEWS.values():
+        con.execute(f"CREATE OR REPLACE VIEW {ALIAS}.{v.name} AS {v.sql}")
+        con.execute(f"COMMENT ON VIEW {ALIAS}.{v.name} IS '{sql_quote(v.doc)} (columns: column_docs)'")
+    for name, (doc, columns) in CATALOG_TABLES.items():
+        con.execute(f"CREATE OR REPLACE TABLE {ALIAS}.{name} ({', '.join(f'{c} {t}' for c, t, _ in columns)})")
+        con.execute(f"COMMENT ON TABLE {ALIAS}.{name} IS '{sql_quote(doc)}'")
+        for col, _, col_doc in columns:
+            con.execute(f"COMMENT ON COLUMN {ALIAS}.{name}.{col} IS '{sql_quote(col_doc)}'")
+    versions = pa.table({"table_name": list(TABLES), "version": pa.array([s.version for s in TABLES.values()],
+                                                                           pa.int32()),
+                         "doc": [s.doc for s in TABLES.values()]})
+    docs = pa.Table.from_pylist([dict(zip(("object_name", "kind", "column_name", "doc"), r))
+                                 for r in column_doc_rows(con)])
+    con.register("new_schema_versions", versions)
+    con.register("new_column_docs", docs)
+    con.execute(f"INSERT INTO {ALIAS}.schema_versions SELECT * FROM new_schema_versions")
+    con.execute(f"INSERT INTO {ALIAS}.column_docs SELECT * FROM new_column_docs")
+    con.unregister("new_schema_versions")
+    con.unregister("new_column_docs")
     con.execute(f"INSERT INTO {ALIAS}.catalog_digest VALUES (?)", [digest])
     con.execute(f"CALL {ALIAS}.set_commit_message('gesturedb', 'catalog {digest}')")
+
+
+def table_column_docs() -> dict[str, dict[str, str]]:
+    """table -> column -> doc, from the schemas (the partition key included) and the catalog's own tables."""
+    docs = {}
+    for name, spec in TABLES.items():
+        docs[name] = {col: doc for col, _, doc in spec.columns}
+        if spec.partition:
+            docs[name][spec.partition] = PARTITION_DOCS[spec.partition]
+    docs.update({name: {c: d for c, _, d in columns} for name, (_, columns) in CATALOG_TABLES.items()})
+    return docs
+
+
+def column_doc_rows(con: duckdb.DuckDBPyConnection) -> list[tuple[str, str, str, str | None]]:
+    """(object, kind, column, doc) of every table column and of every view column as the view now reads."""
+    docs = table_column_docs()
+    rows = [(t, "table", c, d) for t, cols in docs.items() for c, d in cols.items()]
+    for v in VIEWS.values():
+        for (column,) in con.execute(f"SELECT column_name FROM (DESCRIBE {ALIAS}.{v.name})").fetchall():
+            rows.append((v.name, "view", column, v.column_doc(column, docs)))
+    return rows
 
 
 def add_macros(con: duckdb.DuckDBPyConnection) -> bool:

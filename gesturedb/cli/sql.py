@@ -5,9 +5,24 @@ import argparse
 
 from gesturedb.cli.common import add_warehouse_option, at_least, existing_warehouse, print_result
 
-DESCRIPTION = ("Run one SQL statement on the warehouse (read-only; WAREHOUSE/catalog.sqlite). Views: takes, splits, skeletons, "
-               "poses, joint_maps, audio, words, annotations, ingest_errors, split_minutes, speaker_minutes, alignment, "
-               "error_summary, open_errors.")
+DESCRIPTION = "Run one SQL statement on the warehouse (read-only; WAREHOUSE/catalog.sqlite)."
+
+
+def described() -> str:
+    """The description with every table and ready view the lake holds, from their registries."""
+    from schemas import TABLES
+    from warehouse.views import CATALOG_TABLES, VIEWS
+
+    return (f"{DESCRIPTION} Tables: {', '.join([*TABLES, *CATALOG_TABLES])}. Ready views: {', '.join(VIEWS)}. "
+            "What each column holds: SELECT * FROM column_docs WHERE object_name = 'alignment' (table comments: "
+            "duckdb_tables(), duckdb_views()).")
+
+
+class _ListsObjects(argparse.HelpFormatter):
+    """Fills in the tables and views only when --help is printed (importing the schemas costs 0.2 s)."""
+
+    def add_text(self, text):
+        super().add_text(described() if text == DESCRIPTION else text)
 
 
 def add_parser(subparsers, command: str | None = None) -> None:
@@ -19,7 +34,8 @@ def add_parser(subparsers, command: str | None = None) -> None:
 
 
 def _add_sql(subparsers) -> None:
-    p = subparsers.add_parser("sql", help="run SQL against the warehouse catalog", description=DESCRIPTION)
+    p = subparsers.add_parser("sql", help="run SQL against the warehouse catalog", description=DESCRIPTION,
+                              formatter_class=_ListsObjects)
     p.add_argument("query", help='e.g. "SELECT * FROM split_minutes"')
     add_warehouse_option(p)
     p.add_argument("--format", choices=["table", "csv", "json"], default="table", help="output format")

@@ -39,6 +39,19 @@ def test_every_option_and_argument_has_help_text():
     assert missing == []
 
 
+def test_sql_help_lists_every_table_and_view():
+    from schemas import TABLES
+    from warehouse.views import VIEWS
+
+    sub = {a.dest: a for a in build_parser()._actions}["command"].choices
+    text = " ".join(sub["sql"].format_help().split())  # argparse wraps lines
+    listed = {name.strip(" .") for part in text.split("Tables: ")[1].split(". What")[0].split("Ready views: ")
+              for name in part.split(", ")}
+    assert {"poses", "gesture_codes", "generations", "column_docs", "alignment", "code_histogram"} <= listed
+    assert set(TABLES) | set(VIEWS) <= listed
+    assert "column_docs WHERE object_name" in text
+
+
 def test_console_script_runs():
     exe = shutil.which("gesturedb") or [sys.executable, "-m", "gesturedb.cli"]
     cmd = [exe, "--help"] if isinstance(exe, str) else [*exe, "--help"]

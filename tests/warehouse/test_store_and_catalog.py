@@ -24,7 +24,8 @@ import pytest
 
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
 from schemas import TABLES, table_spec
-from warehouse.catalog import STATS_VIEWS, SUMMARY_VIEWS, build_catalog, connect, query
+from warehouse.catalog import build_catalog, connect, query
+from warehouse.views import CATALOG_TABLES, VIEWS
 from warehouse.lake import extension_path
 from warehouse.store import PER_TAKE_TABLES, Warehouse
 
@@ -320,10 +321,25 @@ def test_empty_tables_have_typed_views(tmp_path):
         assert undocumented == [], (name, undocumented)
     # and by hand, for the column the encoders read: 15 joints x 3 x 3 float32 per frame, a plain list here
     assert dict((r[0], r[1]) for r in con.sql("DESCRIBE poses").fetchall())["rotmat"] == "FLOAT[]"
-    for view in {**SUMMARY_VIEWS, **STATS_VIEWS}:  # every ready view runs on the empty lake, every column typed
+    for view in VIEWS:  # every ready view runs on the empty lake, every column typed
         assert con.sql(f"SELECT count(*) FROM {view}").fetchall() == [(0,)], view
         types = [r[1] for r in con.sql(f"DESCRIBE {view}").fetchall()]
         assert types and '"NULL"' not in types and "NULL" not in types, (view, types)
+    # every column of every view, as DuckDB describes it, has exactly one non-empty doc in column_docs, and
+    # column_docs names no column a view does not have; the catalog's own tables are commented too
+    described = {(r[0], r[1]) for r in con.sql(
+        "SELECT table_name, column_name FROM duckdb_columns() WHERE database_name = 'lake' AND table_name IN "
+        f"({', '.join(repr(v) for v in VIEWS)})").fetchall()}
+    documented = con.sql("SELECT object_name, column_name, doc FROM column_docs WHERE kind = 'view'").fetchall()
+    assert {(o, c) for o, c, _ in documented} == described
+    assert len(documented) == len(described) and all(d for _, _, d in documented), documented
+    assert ("split_minutes", "speaker_id") in described
+    for name in CATALOG_TABLES:
+        undocumented = con.execute("SELECT column_name FROM duckdb_columns() WHERE database_name = 'lake' AND "
+                                   "table_name = ? AND coalesce(comment, '') = ''", [name]).fetchall()
+        assert undocumented == [], (name, undocumented)
+    view_docs = dict(con.sql("SELECT view_name, comment FROM duckdb_views() WHERE database_name = 'lake'").fetchall())
+    assert all(view_docs[v].startswith(VIEWS[v].doc) for v in VIEWS), view_docs
     assert con.sql("SELECT n FROM commit_lock").fetchall() == [(0,)]
     versions = dict(con.sql("SELECT table_name, version FROM schema_versions").fetchall())
     assert versions == {n: s.version for n, s in TABLES.items()}
