@@ -178,16 +178,17 @@ def take_words(wh: Warehouse, take_ids: list[str]) -> dict[str, tuple[np.ndarray
     return out
 
 
-def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = None) -> Skeleton:
-    """The skeleton most of a speaker's takes use (or the one named)."""
+def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = None,
+                     snapshot: int | None = None) -> Skeleton:
+    """The skeleton most of a speaker's takes use (or the one named), now or at a past snapshot."""
     con = wh.connection()
-    found = con.execute("SELECT skeleton_id, any_value(joint_map) FROM takes WHERE speaker_id = ? "
+    found = con.execute(f"SELECT skeleton_id, any_value(joint_map) FROM {at('takes', snapshot)} WHERE speaker_id = ? "
                         "AND (skeleton_id = ? OR ? IS NULL) GROUP BY 1 ORDER BY count(*) DESC, 1 LIMIT 1",
                         [int(speaker_id), skeleton_id, skeleton_id]).fetchall()
     if not found and skeleton_id is None:
         raise ValueError(f"speaker {speaker_id} has no committed takes in {wh.root}")
     skeleton_id, map_name = found[0] if found else (skeleton_id, None)
-    rows = con.sql("SELECT * FROM skeletons WHERE skeleton_id = $id ORDER BY joint_index",
+    rows = con.sql(f"SELECT * FROM {at('skeletons', snapshot)} WHERE skeleton_id = $id ORDER BY joint_index",
                    params={"id": skeleton_id}).to_arrow_table().to_pylist()
     if not rows:
         raise ValueError(f"skeleton {skeleton_id} not found in {wh.root}")

@@ -169,20 +169,22 @@ def run_generate(args: argparse.Namespace) -> int:
 
     gen = generate(args.warehouse, request)
     if args.preview:
-        _preview(gen, args.preview, args.audio)
+        _preview(gen, args.preview, args.audio, args.speaker, args.mode)
     print(f"generation {gen.generation_id}: {len(gen.result.codes)} codes, {gen.n_frames} frames"
           + (f" -> {gen.output_bvh}" if gen.output_bvh else ""))
     return 0
 
 
-def _preview(gen, path: Path, audio: Path) -> None:
-    """The MP4 of the generated motion with its query speech, or the GIF when the name ends in .gif."""
+def _preview(gen, path: Path, audio: Path, speaker: int, mode: str) -> None:
+    """The MP4 of the generated motion with its query speech (captioned with the generation's id, speaker and
+    mode), or the GIF when the name ends in .gif."""
     sk = gen.skeleton
     if path.suffix.lower() != ".gif":
-        from gesturedb.cli.preview import write_motion_preview
+        from gesturedb.cli.preview import generation_caption, write_motion_preview
         from pipeline.contract import FPS
 
-        write_motion_preview(path, sk, gen.motion, FPS, audio)
+        write_motion_preview(path, sk, gen.motion, FPS, audio, caption=generation_caption(gen.generation_id,
+                                                                                            speaker, mode))
         return
     from gesturedb.plots import stick_animation
     from pipeline.formats.atomic import atomic_output

@@ -23,7 +23,8 @@ class Camera:
     """A fixed orthographic front view of one panel: world x to the right, world y up (BVH is Y-up).
 
     World (x, y) lands on pixel col = col0 + (width - 1) / 2 + (x - centre_x) * scale and
-    row = (height - 1) / 2 - (y - centre_y) * scale (pixel centres at integers); z is dropped.
+    row = row0 + (height - 1) / 2 - (y - centre_y) * scale (pixel centres at integers); z is dropped.
+    The figure is drawn only inside the camera's width x height pixels from (row0, col0).
     """
 
     scale: float  # pixels per world unit (cm for BEAT)
@@ -31,17 +32,18 @@ class Camera:
     width: int
     height: int
     col0: int = 0  # the panel's first column in the frame (side by side: the right panel starts at `width`)
+    row0: int = 0  # the first row the figure is drawn in (below a caption band)
 
     def project(self, positions: np.ndarray) -> np.ndarray:
         """(..., 3) world positions -> (..., 2) pixel (row, col) as floats."""
         p = np.asarray(positions, dtype=np.float64)
         col = self.col0 + (self.width - 1) / 2 + (p[..., 0] - self.centre[0]) * self.scale
-        row = (self.height - 1) / 2 - (p[..., 1] - self.centre[1]) * self.scale
+        row = self.row0 + (self.height - 1) / 2 - (p[..., 1] - self.centre[1]) * self.scale
         return np.stack([row, col], axis=-1)
 
-    def shifted(self, col0: int) -> Camera:
-        """The same view drawn in a panel starting at column `col0`."""
-        return replace(self, col0=int(col0))
+    def shifted(self, col0: int, row0: int | None = None) -> Camera:
+        """The same view drawn in a panel starting at column `col0` (and row `row0`, when given)."""
+        return replace(self, col0=int(col0), row0=self.row0 if row0 is None else int(row0))
 
     def rescaled(self, scale: float) -> Camera:
         """The same centre at another scale (side by side panels share the smaller one)."""
@@ -136,8 +138,9 @@ def draw_sticks(frames: np.ndarray, positions: np.ndarray, parents: np.ndarray, 
     px = camera.project(positions)  # (F, J, 2)
     # the area where a point's whole disk fits in the panel; bones are clipped to it before they are sampled
     r = int(radius)
-    box_lo = np.array([r, camera.col0 + r], dtype=np.float64)
-    box_hi = np.array([height - 1 - r, min(camera.col0 + camera.width, width) - 1 - r], dtype=np.float64)
+    box_lo = np.array([camera.row0 + r, camera.col0 + r], dtype=np.float64)
+    box_hi = np.array([min(camera.row0 + camera.height, height) - 1 - r,
+                       min(camera.col0 + camera.width, width) - 1 - r], dtype=np.float64)
     a, d = clip_segments(px[:, pairs[:, 0]], px[:, pairs[:, 1]] - px[:, pairs[:, 0]], box_lo, box_hi)
     # One sample count per bone for all frames: its longest (clipped) projection in this chunk.
     bone, t = _bone_samples(np.linalg.norm(d, axis=-1).max(axis=0))

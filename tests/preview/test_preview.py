@@ -1,9 +1,12 @@
 """`gesturedb preview`: the MP4 is decoded with PyAV (a second library) and checked against hand-computed numbers.
 
 The test skeleton is a 3-joint chain: Root at the origin, Mid 10 cm above it, Tip 10 cm above Mid. Mid's Z
-rotation turns from 0 to 90 degrees over the clip, so Tip swings from (0, 20) to (-10, 10). The clip's box is
-x in [-10, 0], y in [0, 20]; in a 96 px square panel with a 5 % margin the scale is 95 * 0.9 / 20 = 4.275 px/cm,
-centred on (-5, 10): col = 47.5 + (x + 5) * 4.275 and row = 47.5 - (y - 10) * 4.275.
+rotation turns from 0 to 90 degrees over the clip, so Tip swings from (0, 20) to (-10, 10). The chain's names
+are no joint map's, so the camera frames the joints that move (Tip) and the joints that carry them (Mid, Root):
+the whole chain, x in [-10, 0], y in [0, 20]. A 96 px panel's caption takes its top 11 rows (a 7 px font's 9 px
+line and a pixel above and below it), which leaves 85 rows x 96 columns for the figure; with a 5 % margin the
+scale is min(95 * 0.9 / 10, 84 * 0.9 / 20) = 3.78 px/cm, centred on (-5, 10): col = 47.5 + (x + 5) * 3.78 and
+row = 11 + 42 - (y - 10) * 3.78.
 """
 from __future__ import annotations
 
@@ -22,7 +25,8 @@ from pipeline.formats.bvh import Bvh, write_bvh
 FPS = 30
 N_FRAMES = 60  # 2 s
 SIZE = 96
-SCALE = 95 * 0.9 / 20
+BAND = 11  # caption rows at the top of a 96 px panel
+SCALE = 84 * 0.9 / 20
 CHANNELS = [("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),
             ("Zrotation", "Xrotation", "Yrotation"), ("Zrotation", "Xrotation", "Yrotation")]
 AUDIO_RATE = 16000
@@ -32,7 +36,13 @@ BEAT_SYNTHETIC = "fixtures/beat/synthetic/beat_skeleton_spk2_synthetic_120fps.bv
 
 def pixel(x: float, y: float) -> tuple[float, float]:
     """Hand projection of the module docstring: world (x, y) -> (row, col) in the 96 px panel."""
-    return 47.5 - (y - 10) * SCALE, 47.5 + (x + 5) * SCALE
+    return BAND + 42 - (y - 10) * SCALE, 47.5 + (x + 5) * SCALE
+
+
+def stick_pixel(x: float, y: float) -> tuple[float, float]:
+    """The same clip drawn without a caption (stick_figure_frames): 96 x 96 for the figure, 4.275 px/cm."""
+    scale = 95 * 0.9 / 20
+    return 47.5 - (y - 10) * scale, 47.5 + (x + 5) * scale
 
 
 def chain_bvh(path: Path, n_frames: int = N_FRAMES, fps: int = FPS) -> Path:
@@ -111,7 +121,8 @@ def test_preview_has_the_motions_frames_and_the_speech_cut_to_its_length(tmp_pat
     for x, y in [(0, 0), (0, 10), (-10, 10), (-5, 10)]:  # the last pose: Tip swung out to the left
         assert near_dark(last, *pixel(x, y)), (x, y)
     assert not near_dark(last, *pixel(0, 20), reach=2)  # Tip has left its first place
-    assert not dark(first)[:, :20].any() and not dark(first)[:, 80:].any()  # nothing beside the figure
+    figure = dark(first)[BAND:]  # below the caption: nothing beside the figure
+    assert not figure[:, :25].any() and not figure[:, 72:].any()
     assert (first != last).any(axis=-1).sum() > 100
 
 
@@ -124,15 +135,15 @@ def test_drawn_pixels_lie_on_the_hand_projected_bones():
     assert frames.shape == (2, SIZE, SIZE, 3) and frames.dtype == np.uint8
     drawn = (frames != 255).any(axis=-1)
     rows, cols = np.nonzero(drawn[0])  # the first pose is one vertical line at x = 0
-    c0 = pixel(0, 0)[1]
-    assert np.abs(cols - c0).max() <= 1.5 and rows.min() == round(pixel(0, 20)[0]) - 1
-    assert rows.max() == round(pixel(0, 0)[0]) + 1  # 3 px lines: one pixel past each end
+    c0 = stick_pixel(0, 0)[1]
+    assert np.abs(cols - c0).max() <= 1.5 and rows.min() == round(stick_pixel(0, 20)[0]) - 1
+    assert rows.max() == round(stick_pixel(0, 0)[0]) + 1  # 3 px lines: one pixel past each end
     rows, cols = np.nonzero(drawn[1])  # the last pose: the same lower bone, and a horizontal one at y = 10
-    row10 = pixel(0, 10)[0]
+    row10 = stick_pixel(0, 10)[0]
     on_vertical = (np.abs(cols - c0) <= 1.5) & (rows >= row10 - 1.5)
-    on_horizontal = (np.abs(rows - row10) <= 1.5) & (cols >= pixel(-10, 10)[1] - 1.5) & (cols <= c0 + 1.5)
+    on_horizontal = (np.abs(rows - row10) <= 1.5) & (cols >= stick_pixel(-10, 10)[1] - 1.5) & (cols <= c0 + 1.5)
     assert (on_vertical | on_horizontal).all()
-    assert drawn[1][round(row10), round(pixel(-10, 10)[1])] and drawn[1][round(row10), round(pixel(-5, 10)[1])]
+    assert drawn[1][round(row10), round(stick_pixel(-10, 10)[1])] and drawn[1][round(row10), round(stick_pixel(-5, 10)[1])]
 
 
 def test_a_bone_leaving_its_panel_is_cut_at_the_panel_edge():
@@ -162,9 +173,9 @@ def test_compare_puts_a_resampled_second_clip_to_the_right_and_pads_short_speech
     assert np.sqrt(np.mean(d.audio[int(0.1 * rate):int(0.9 * rate)] ** 2)) > 0.3
     assert np.abs(d.audio[int(1.1 * rate):]).max() < 0.01
     for frame in (d.frames[0], d.frames[-1]):
-        left, right = frame[:, :SIZE], frame[:, SIZE:]
+        left, right = frame[BAND:, :SIZE], frame[BAND:, SIZE:]  # the figures, below the captions
         # the same motion at the same scale: the same figure in both panels, blue on the left, red on the right
-        assert near_dark(right, *pixel(0, 0)) and near_dark(right, *pixel(0, 10))
+        assert near_dark(frame[:, SIZE:], *pixel(0, 0)) and near_dark(frame[:, SIZE:], *pixel(0, 10))
         lp, rp = left[dark(left)].astype(int), right[dark(right)].astype(int)
         assert abs(len(lp) - len(rp)) < 0.2 * len(lp)
         assert (lp[:, 2] > lp[:, 0]).mean() > 0.9 and (rp[:, 0] > rp[:, 2]).mean() > 0.9
