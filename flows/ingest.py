@@ -16,6 +16,7 @@ from prefect.task_runners import ThreadPoolTaskRunner
 import flows.settings  # noqa: F401  (environment first)
 from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner, workers_reach_this_prefect
 from pipeline.contract import PIPELINE_VERSION
+from pipeline.datasets import detect_recipe
 from pipeline.datasets import recipe as dataset_recipe
 from pipeline.datasets.take import IngestOptions, commit_id_for
 from pipeline.errors import InputError
@@ -48,14 +49,23 @@ class IngestSummary:
     warehouse: str
     outcomes: list[TakeOutcome] = field(default_factory=list)
     seconds: float = 0.0
+    files_skipped: int = 0  # files in the source folder that are not takes (README, .DS_Store, a stray .txt)
 
     def count(self, status: str) -> int:
         return sum(o.status == status for o in self.outcomes)
 
     @property
     def line(self) -> str:
+        others = f", {self.files_skipped} files skipped (not takes)" if self.files_skipped else ""
         return (f"ingest: {len(self.outcomes)} takes: {self.count('ok')} ok, {self.count('skipped')} skipped, "
-                f"{self.count('failed')} failed in {self.seconds:.1f} s -> {self.warehouse}")
+                f"{self.count('failed')} failed{others} in {self.seconds:.1f} s -> {self.warehouse}")
+
+
+def skipped_files_line(root: Path, skipped: list[Path], most: int = 5) -> str:
+    """`ingest: 3 files are not takes, skipped: README.md, 2/.DS_Store, 2/readme.txt`: the first few by path."""
+    names = [str(p.relative_to(root)) if p.is_relative_to(root) else str(p) for p in skipped[:most]]
+    more = f" and {len(skipped) - most} more" if len(skipped) > most else ""
+    return f"ingest: {len(skipped)} file(s) in {root} are not takes, skipped: {', '.join(names)}{more}"
 
 
 def _error_rows(source: TakeSource, exc: BaseException, severity: str, attempt: str | None,
@@ -244,19 +254,26 @@ def _progress_line(i: int, n: int, o: TakeOutcome) -> str:
 @flow(name="ingest", log_prints=False, task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 1))
 def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split_rule: str | None = None,
            rotation_convention: str = "physical", retry_failed: bool = False,
-           maintain_keep_days: float | None = None, quiet: bool = False, dataset: str = "beat",
+           maintain_keep_days: float | None = None, quiet: bool = False, dataset: str | None = "beat",
            overlap: str = "trim", smplx_model: str | None = None, commit_takes: int = 32) -> IngestSummary:
-    """Ingest every take of a dataset folder (`dataset`: its recipe) into the warehouse, skipping unchanged takes.
+    """Ingest every take of a dataset folder (`dataset`: its recipe; None: the one its layout shows) into the
+    warehouse, skipping unchanged takes.
 
     A run that changed something ends by compacting what it wrote, and with `maintain_keep_days` also
     expires older snapshots (`gesturedb maintain`), as a scheduled deployment does."""
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
-    rec = dataset_recipe(dataset)
+    rec = dataset_recipe(dataset) if dataset else detect_recipe(source)
     options = _options(rec, split_rule, rotation_convention, overlap, smplx_model)
     wh = Warehouse(warehouse).for_run(current_run_id())
     summary = IngestSummary(str(wh.root))
-    sources = rec.prepare(Path(source), set(speakers) if speakers else None)
+    found = rec.prepare(Path(source), set(speakers) if speakers else None)
+    sources, summary.files_skipped = found.takes, len(found.skipped)
+    if not quiet:
+        for note in found.notes:
+            print(f"ingest: {note}", file=sys.stderr, flush=True)
+        if found.skipped:
+            print(skipped_files_line(Path(source), found.skipped), file=sys.stderr, flush=True)
     build_catalog(wh)  # creates the lake on the first run; nothing (no snapshot) once it is current
     others = [d for d in wh.datasets() if d != rec.name]
     if others:  # speaker ids and joint maps are per dataset: one warehouse, one dataset

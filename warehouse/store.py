@@ -65,8 +65,10 @@ class Warehouse:
         self.run_id = run_id  # the flow run whose commits these are (snapshot metadata)
 
     @classmethod
-    def open(cls, root: str | Path, catalog: str | None = None, data: str | None = None) -> Warehouse:
-        """The warehouse at `root`; `--catalog`/`--data` place a new one elsewhere and are written to lake.json.
+    def open(cls, root: str | Path, catalog: str | None = None, data: str | None = None,
+             create: bool = True) -> Warehouse:
+        """The warehouse at `root`; `--catalog`/`--data` place a new one elsewhere and are written to lake.json
+        (not with `create=False`: the same checks, nothing written).
 
         Naming a different catalog or files root than an existing warehouse's is refused."""
         wh = cls(root)
@@ -74,7 +76,8 @@ class Warehouse:
             return wh
         wanted = LakeLocation.from_options(wh.root, catalog, data)
         if read_lake_file(wh.root) is None and not wh.catalog_path.is_file():
-            write_lake_file(wh.root, wanted)
+            if create:
+                write_lake_file(wh.root, wanted)
             return cls(wh.root, wanted)
         if wanted != wh.location:
             raise ValueError(f"--warehouse {wh.root} is {wh.location.describe()}; --catalog/--data name "

@@ -56,12 +56,13 @@ def add_runner_option(p: argparse.ArgumentParser) -> None:
                         "dask://HOST:PORT (a running Dask scheduler)")
 
 
-def open_warehouse(args: argparse.Namespace):
-    """The --warehouse of a command that may create it, placed by --catalog/--data when given."""
+def open_warehouse(args: argparse.Namespace, create: bool = True):
+    """The --warehouse of a command that may create it, placed by --catalog/--data when given; `create=False`
+    makes the same checks and writes nothing (a new warehouse's lake.json waits for the second call)."""
     from warehouse.store import Warehouse
 
     new_or_existing_dir("--warehouse", args.warehouse)
-    return Warehouse.open(args.warehouse, getattr(args, "catalog", None), getattr(args, "data", None))
+    return Warehouse.open(args.warehouse, getattr(args, "catalog", None), getattr(args, "data", None), create=create)
 
 
 def check_runner(args: argparse.Namespace) -> None:

@@ -15,12 +15,15 @@ from gesturedb.cli.common import (
     speakers,
 )
 
-INGEST_DESCRIPTION = ("Ingest every take of the dataset folder SOURCE (--dataset: its layout; BEAT's is "
-                      "<SOURCE>/<speaker>/<take>.{bvh,wav,TextGrid,txt,csv}) as a Prefect flow: one task per take, "
-                      "each committed atomically; unchanged takes are skipped, changed ones replaced, bad ones "
-                      "recorded in ingest_errors while the rest go on. One warehouse holds one dataset.")
-DATASETS = ("beat", "beat2", "genea2023", "zeggs")  # pipeline.datasets.RECIPE_MODULES, without importing them
-SPLIT_RULES = ("beat", "qpgesture", "csv", "folders", "style")
+INGEST_DESCRIPTION = ("Ingest every take of the dataset folder SOURCE (its layout: --dataset, or detected from the "
+                      "folder; BEAT's is <SOURCE>/<speaker>/<take>.{bvh,wav,TextGrid,txt,csv}) as a Prefect flow: "
+                      "one task per take, each committed atomically; unchanged takes are skipped, changed ones "
+                      "replaced, bad ones recorded in ingest_errors while the rest go on. Files that are not takes "
+                      "(a README, .DS_Store) are skipped and counted. One warehouse holds one dataset.")
+# the recipes' names and split rules, written out so that the parser needs no import of pipeline.datasets
+# (tests/datasets/test_detect.py checks them against the recipes)
+DATASETS = ("beat", "beat2", "genea2023", "zeggs")
+SPLIT_RULES = ("beat", "qpgesture", "csv", "folders", "info", "style")
 SCHEDULE_DESCRIPTION = ("Register a Prefect deployment of the ingest flow on a cron schedule and serve it from this "
                         "process. Start `prefect server start` first and set PREFECT_API_URL (README, 'Scheduled "
                         "ingest').")
@@ -35,22 +38,25 @@ def add_ingest_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="print only errors")
 
 
-def check_ingest_options(args: argparse.Namespace):
-    """--workers, --runner and the warehouse (a folder or absent; --catalog/--data as it was made with)."""
+def check_ingest_options(args: argparse.Namespace, create: bool = True):
+    """--workers, --runner and the warehouse (a folder or absent; --catalog/--data as it was made with);
+    `create=False` checks them without writing a new warehouse's lake.json."""
     at_least("--workers", args.workers, 0)
     check_runner(args)
-    return open_warehouse(args)
+    return open_warehouse(args, create=create)
 
 
 def add_dataset_options(p: argparse.ArgumentParser) -> None:
     """--dataset, --split-rule, --overlap, --smplx-model and --rotation-convention, as ingest and schedule take them."""
-    p.add_argument("--dataset", choices=DATASETS, default="beat",
-                   help="the folder's layout: beat (BEAT v0.2.1, default), beat2 (beat_english_v2.0.0, SMPL-X), "
-                        "genea2023 (Talking With Hands), zeggs (README: Datasets)")
+    p.add_argument("--dataset", choices=DATASETS, default=None,
+                   help="the folder's layout: beat (BEAT v0.2.1), beat2 (beat_english_v2.0.0, SMPL-X), "
+                        "genea2023 (Talking With Hands), zeggs (README: Datasets); default: detected from the "
+                        "folder (a folder that fits none, or two, asks for --dataset)")
     p.add_argument("--split-rule", choices=SPLIT_RULES, default=None,
                    help="default: the dataset's own. BEAT: beat (official tables, as time ranges) or qpgesture "
                         "(QPGesture's name rule: 81_86 excluded, 103 test, 111 val); BEAT2: csv; GENEA 2023: "
-                        "folders; ZEGGS: style (per style the last take test, the one before val)")
+                        "folders; ZEGGS: info (info.csv's validation column: TRUE val, else train) or style "
+                        "(per style the last capture test, the one before val)")
     p.add_argument("--overlap", choices=["trim", "pad", "refuse"], default="trim",
                    help="when audio and motion lengths differ: trim both (and the words) to the span both cover "
                         "(default); pad the shorter (last pose held, silence); refuse takes that differ by more "
@@ -86,7 +92,7 @@ def _add_ingest(sub) -> None:
 def _add_schedule(sub) -> None:
     p = sub.add_parser("schedule", help="ingest a growing folder on a cron schedule (needs a Prefect server)",
                        description=SCHEDULE_DESCRIPTION)
-    p.add_argument("source", type=Path, help="BEAT root folder to watch")
+    p.add_argument("source", type=Path, help="dataset root folder to watch")
     add_warehouse_option(p)
     add_location_options(p)
     p.add_argument("--cron", required=True, help='cron expression, e.g. "*/30 * * * *"')
@@ -107,30 +113,73 @@ def add_parser(subparsers, command: str | None = None) -> None:
         PARSERS[name](subparsers)
 
 
-def check_dataset(args: argparse.Namespace) -> int:
-    """The folder has the --dataset's layout and the options suit that dataset: the number of takes found.
+def _layout_hint(source: Path, given: str | None) -> str:
+    """`; it looks like a BEAT2 folder: ...` when another recipe's layout fits the folder better, else ""."""
+    from pipeline.datasets import detection_scores, recipe
+
+    scores = detection_scores(source)
+    best = max(scores, key=scores.get)
+    if scores[best] == 0 or best == given or scores[best] <= scores.get(given, 0):
+        return ""
+    return (f"; it looks like a {recipe(best).title} folder: give --dataset {best}, or leave --dataset out")
+
+
+def _no_takes(args: argparse.Namespace, rec, found) -> str:
+    """Why a folder gives nothing to ingest, in one line."""
+    if args.speakers and found.speakers:
+        return (f"{args.source}: no {rec.title} takes of speaker(s) {','.join(map(str, args.speakers))}; it has "
+                f"takes of speaker(s) {', '.join(map(str, found.speakers))}")
+    others = f" ({len(found.skipped)} file(s) in it, none a take)" if found.skipped else " (it holds no files)"
+    return f"{args.source}: no {rec.title} takes in it{others}: nothing to ingest ({rec.layout})"
+
+
+def check_dataset(args: argparse.Namespace, require_takes: bool = True):
+    """The folder has a dataset's layout (--dataset's, or the one detected: args.dataset is set to it), the
+    options suit that dataset and, with `require_takes`, it holds takes: what the recipe found (`Prepared`).
 
     The same checks the flow makes first, made here before Prefect is imported, so that a wrong --dataset or
     folder is refused in a second rather than after the flow machinery has started."""
-    from pipeline.datasets import recipe
+    from pipeline.datasets import detect_recipe, recipe
+    from pipeline.errors import DatasetError
+    from pipeline.formats.sources import holds_files
 
-    rec = recipe(args.dataset)
+    given = args.dataset
+    if given is None:
+        if not holds_files(args.source):
+            need = "" if require_takes else "; give --dataset so that the schedule knows its layout"
+            raise ValueError(f"{args.source}: the folder is empty (no files in it): nothing to ingest{need}")
+        rec = detect_recipe(args.source)
+    else:
+        rec = recipe(given)
     rec.check_split_rule(args.split_rule or rec.split_rules[0])
     if args.smplx_model is not None:
         if rec.name != "beat2":
             raise ValueError(f"--smplx-model is for SMPL-X datasets (beat2), not {rec.name}")
         if not args.smplx_model.is_file():
             raise FileNotFoundError(f"SMPL-X model file {args.smplx_model} not found")
-    return len(rec.prepare(args.source, set(args.speakers) if args.speakers else None))
+    try:
+        found = rec.prepare(args.source, set(args.speakers) if args.speakers else None)
+    except (DatasetError, FileNotFoundError) as e:
+        hint = _layout_hint(args.source, rec.name) if given else ""
+        if not hint:
+            raise
+        raise ValueError(f"{e}{hint}") from None
+    if given is not None and (hint := _layout_hint(args.source, given)):
+        raise ValueError(f"{args.source}: not a {rec.title} folder{hint}")
+    if require_takes and not found.takes:
+        raise ValueError(_no_takes(args, rec, found))
+    args.dataset = rec.name  # the flow, the schedule's deployment and the runs table get the resolved name
+    return found
 
 
 def run(args: argparse.Namespace) -> int:
     """`gesturedb ingest`: 1 when any take failed."""
     existing_dir("source folder", args.source)
-    check_ingest_options(args)
-    check_dataset(args)
     if args.commit_takes < 1:
         raise ValueError(f"--commit-takes {args.commit_takes}: give at least 1")
+    check_ingest_options(args, create=False)
+    check_dataset(args)  # before anything is written: a refused folder leaves no warehouse behind
+    check_ingest_options(args)
     from flows.ingest import run_ingest
 
     summary = run_ingest(args.source, args.warehouse, workers=args.workers, runner=args.runner, speakers=args.speakers,
@@ -152,9 +201,10 @@ def run_schedule(args: argparse.Namespace) -> int:
     """`gesturedb schedule`: serve the deployment until stopped."""
     existing_dir("source folder", args.source)
     at_least("--maintain-keep-days", args.maintain_keep_days, 0)
-    open_warehouse(args)
-    check_dataset(args)  # a growing folder may hold no takes yet, but it must have the dataset's layout
+    open_warehouse(args, create=False)
     _check_cron(args.cron)
+    check_dataset(args, require_takes=False)  # a growing folder may hold no takes yet, but it has a layout
+    open_warehouse(args)
     from flows.schedule import serve_ingest
 
     serve_ingest(str(args.source.resolve()), str(args.warehouse.resolve()), args.cron, args.name,

@@ -44,6 +44,12 @@ def speaker_id_of(take_id: str) -> int | None:
     return int(head) if head.isdigit() else None
 
 
+def is_take_name(stem: str) -> bool:
+    """True when a file stem is a BEAT take name (as parse_take_name accepts it)."""
+    m = _TAKE_RE.match(stem)
+    return m is not None and int(m["type"]) in LANGUAGES and int(m["end"]) >= int(m["start"])
+
+
 def parse_take_name(take_id: str) -> TakeName:
     """Parse a BEAT take name, raising ValueError that says what a valid name looks like."""
     m = _TAKE_RE.match(take_id)

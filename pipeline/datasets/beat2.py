@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.beat.names import speaker_id_of
 from pipeline.beat.take import beat_identity, take_name
 from pipeline.contract import SAMPLE_RATE
 from pipeline.datasets.recipe import Recipe, register
@@ -24,7 +23,7 @@ from pipeline.formats.annotations import read_semantic_labels
 from pipeline.formats.audio import load_audio
 from pipeline.formats.bvh import Bvh
 from pipeline.formats.smplx import SMPLX_JOINTS, SMPLX_PARENTS, SmplxMotion, read_smplx_motion, smplx_rest_joints
-from pipeline.formats.sources import TakeSource
+from pipeline.formats.sources import Prepared, TakeSource, prepared, walk_files
 from pipeline.formats.textgrid import read_textgrid, word_intervals
 from pipeline.motion.joint_maps import SMPLX
 from pipeline.motion.rotations import matrix_to_euler
@@ -43,38 +42,66 @@ def dataset_folder(root: Path) -> Path:
     for folder in (root, root / FOLDER):
         if (folder / "smplxflame_30").is_dir():
             return folder
-    raise FileNotFoundError(f"{root}: not a BEAT2 folder (no smplxflame_30/ in it or in {FOLDER}/)")
+    raise DatasetError(root, f"not a BEAT2 folder: no smplxflame_30/ in it or in {FOLDER}/")
 
 
 def read_split_csv(path: Path) -> dict[str, str]:
-    """take id -> split type of BEAT2's `train_test_split.csv` (columns id, type)."""
+    """take id -> split type of BEAT2's `train_test_split.csv`, as published: a header `id,type`, then one
+    row per take with type train, val, test or additional (PantoMatrix's loaders read it so)."""
     if not path.is_file():
         raise DatasetError(path, "BEAT2's split list is missing (columns id,type)")
     with open(path, newline="", encoding="utf-8-sig") as f:
-        rows = list(csv.DictReader(f))
-    if rows and not {"id", "type"} <= set(rows[0]):
-        raise DatasetError(path, f"expected columns id,type, got {','.join(rows[0])}")
-    bad = [r["type"] for r in rows if r["type"] not in SPLIT_TYPES]
-    if bad:
-        raise DatasetError(path, f"unknown split type {bad[0]!r}; BEAT2's are {', '.join(SPLIT_TYPES)}")
-    return {r["id"].strip(): r["type"].strip() for r in rows}
+        reader = csv.reader(f)
+        header = [c.strip() for c in next(reader, [])]
+        if "id" not in header or "type" not in header:
+            raise DatasetError(path, f"expected the header id,type, got {','.join(header) or 'an empty file'}")
+        i, t = header.index("id"), header.index("type")
+        out: dict[str, str] = {}
+        for n, row in enumerate(reader, start=2):
+            if not any(c.strip() for c in row):
+                continue
+            if len(row) <= max(i, t):
+                raise DatasetError(path, f"expected id,type, got {','.join(row)!r}", line=n)
+            take, split = row[i].strip(), row[t].strip()
+            if split not in SPLIT_TYPES:
+                raise DatasetError(path, f"take {take}: unknown split type {split!r}; BEAT2's are "
+                                         f"{', '.join(SPLIT_TYPES)}", line=n)
+            if out.get(take, split) != split:
+                raise DatasetError(path, f"take {take} is listed as {out[take]} and as {split}", line=n)
+            out[take] = split
+    return out
 
 
-def prepare_beat2(root: str | Path, speakers: set[int] | None = None) -> list[TakeSource]:
+def prepare_beat2(root: str | Path, speakers: set[int] | None = None) -> Prepared:
     """The takes of a BEAT2 folder: one per `smplxflame_30/*.npz`, with its audio, words, labels and split."""
-    folder = dataset_folder(Path(root))
-    splits = read_split_csv(folder / SPLIT_CSV)
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"source folder {root} does not exist or is not a folder")
+    folder = dataset_folder(root)
+    for sub, what in (("wave16k", "the takes' 16 kHz WAVs"), ("textgrid", "the takes' TextGrids")):
+        if not (folder / sub).is_dir():
+            raise DatasetError(folder, f"not a BEAT2 folder: no {sub}/ ({what}) beside smplxflame_30/")
+    split_csv = folder / SPLIT_CSV
+    splits = read_split_csv(split_csv)
     takes = []
     for npz in sorted((folder / "smplxflame_30").glob("*.npz")):
-        take_id = npz.stem
-        if speakers is not None and speaker_id_of(take_id) not in speakers:
+        if npz.name.startswith("."):
             continue
+        take_id = npz.stem
         files = {"motion": npz, "wav": folder / "wave16k" / f"{take_id}.wav",
                  "textgrid": folder / "textgrid" / f"{take_id}.TextGrid", "semantic": folder / "sem" / f"{take_id}.txt"}
         files = {role: (p if p.is_file() else None) for role, p in files.items()}
-        takes.append(TakeSource(take_id, "", files, meta={"split": splits.get(take_id),
-                                                           "split_csv": str(folder / SPLIT_CSV)}))
-    return takes
+        files["metadata"] = split_csv  # its split: a changed list is a changed take
+        takes.append(TakeSource(take_id, "", files, meta={"split": splits.get(take_id), "split_csv": str(split_csv)}))
+    unarchived = sorted(set(splits) - {t.take_id for t in takes})
+    notes = [(f"{len(unarchived)} take(s) listed in {split_csv} have no smplxflame_30/ archive "
+              f"(e.g. {unarchived[0]}): not ingested")] if unarchived else []
+    return prepared(takes, walk_files(folder), speakers, read=(split_csv,), notes=notes)
+
+
+def detect_beat2(root: Path) -> int:
+    """2 when the folder (or its beat_english_v2.0.0/) holds smplxflame_30/, else 0."""
+    return 2 if any((folder / "smplxflame_30").is_dir() for folder in (root, root / FOLDER)) else 0
 
 
 def smplx_to_bvh(motion: SmplxMotion, rest_joints: np.ndarray | None) -> Bvh:
@@ -143,4 +170,4 @@ BEAT2 = register(Recipe(
            "sem/<take>.txt, train_test_split.csv (id,type)",
     joint_map=SMPLX, source_fps="mocap_frame_rate of each archive (30)", words="textgrid/<take>.TextGrid",
     split_rules=("csv",), splits="csv: train_test_split.csv's type per take (train, val, test, additional)",
-    prepare=prepare_beat2, process=process_beat2_take))
+    prepare=prepare_beat2, process=process_beat2_take, detect=detect_beat2))

@@ -1,13 +1,14 @@
 """GENEA 2023 (Talking With Hands): `<split>/<role>/{bvh,wav,tsv}/<prefix>_<role>.*` and `<split>/metadata.csv`.
 
 Both agents of a conversation are takes (take id = the file stem, e.g. `trn_2023_v0_000_main-agent`), each with
-its speaker from metadata.csv. The split is the folder: trn -> train, val -> val, tst -> test; the test folder
+its speaker id (and finger flag) from metadata.csv as published: `prefix,main-agent_id,main-agent_has_fingers,
+interloctr_id,interloctr_has_fingers`. The split is the folder: trn -> train, val -> val, tst -> test; the test folder
 ships the main agent's speech without motion (the challenge's inputs), so a take without BVH there is not one.
 """
 from __future__ import annotations
 
 import csv
-import re
+from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.contract import SAMPLE_RATE
@@ -24,59 +25,114 @@ from pipeline.datasets.take import (
 from pipeline.errors import AudioError, BvhError, DatasetError, TextGridError
 from pipeline.formats.audio import load_audio
 from pipeline.formats.bvh import read_bvh
-from pipeline.formats.sources import TakeSource
+from pipeline.formats.sources import Prepared, TakeSource, prepared, walk_files
 from pipeline.formats.word_tsv import read_word_tsv
 from pipeline.motion.joint_maps import GENEA2023
 
 SPLIT_FOLDERS = {"trn": "train", "val": "val", "tst": "test"}
 ROLES = ("main-agent", "interloctr")
-_ID = re.compile(r"(\d+)\s*$")
+KINDS = {"bvh": ".bvh", "wav": ".wav", "tsv": ".tsv"}  # a role's sub-folder -> the extension of its files
+# metadata.csv as the challenge publishes it (genea_challenge_2023 dataset/README.md, "Files"; the organisers'
+# baseline genea-workshop/2023_ivi_baseline process_data.py reads the same header and column order)
+METADATA_COLUMNS = ("prefix", "main-agent_id", "main-agent_has_fingers", "interloctr_id", "interloctr_has_fingers")
+# The baseline compares with finger_incl; the dataset README spells it fingers_incl: either is read
+FINGERS = {"finger_incl": True, "fingers_incl": True, "finger_excl": False, "fingers_excl": False}
 
 
-def read_metadata(path: Path) -> dict[str, dict[str, int]]:
-    """prefix -> {role: speaker id} from a split's metadata.csv (prefix, fingers, id, fingers, id; header optional)."""
+@dataclass(frozen=True)
+class Agent:
+    """One side of a recording as metadata.csv states it."""
+
+    speaker_id: int  # the actor's numeric id, the same in every split
+    has_fingers: bool  # finger motion captured (finger_incl); without it the fingers hold a T-pose
+
+
+def read_metadata(path: Path) -> dict[str, dict[str, Agent]]:
+    """prefix -> {role: Agent} from a split's metadata.csv (header prefix, main-agent_id,
+    main-agent_has_fingers, interloctr_id, interloctr_has_fingers, as published)."""
     if not path.is_file():
-        raise DatasetError(path, "metadata.csv is missing (prefix, main-agent fingers, main-agent speaker id, "
-                                 "interlocutor fingers, interlocutor speaker id)")
+        raise DatasetError(path, f"metadata.csv is missing (columns {','.join(METADATA_COLUMNS)})")
     with open(path, newline="", encoding="utf-8-sig") as f:
-        rows = [r for r in csv.reader(f) if any(c.strip() for c in r)]
-    if rows and not rows[0][0].strip().lower().startswith(("trn", "val", "tst")):
-        rows = rows[1:]  # a header row
-    out = {}
-    for n, row in enumerate(rows, start=1):
-        ids = [_ID.search(c) for c in (row[2], row[4])] if len(row) >= 5 else [None]
-        if not all(ids):
-            raise DatasetError(path, f"row {n} {','.join(row)!r}: expected prefix,fingers,speaker id,fingers,speaker id")
-        out[row[0].strip()] = {"main-agent": int(ids[0].group(1)), "interloctr": int(ids[1].group(1))}
+        reader = csv.reader(f)
+        header = [c.strip() for c in next(reader, [])]
+        missing = [c for c in METADATA_COLUMNS if c not in header]
+        if missing:
+            raise DatasetError(path, f"expected the header {','.join(METADATA_COLUMNS)}; it has no "
+                                     f"{', '.join(missing)} (header: {','.join(header) or 'none'})")
+        at = {c: header.index(c) for c in METADATA_COLUMNS}
+        out: dict[str, dict[str, Agent]] = {}
+        for n, row in enumerate(reader, start=2):
+            if not any(c.strip() for c in row):
+                continue
+            if len(row) < len(header):
+                raise DatasetError(path, f"expected {len(header)} fields ({','.join(header)}), got "
+                                         f"{','.join(row)!r}", line=n)
+            value = {c: row[i].strip() for c, i in at.items()}
+            agents = {}
+            for role in ROLES:
+                speaker, fingers = value[f"{role}_id"], value[f"{role}_has_fingers"]
+                if not speaker.isdigit():
+                    raise DatasetError(path, f"{role}_id {speaker!r} is not a numeric speaker id", line=n)
+                if fingers not in FINGERS:
+                    raise DatasetError(path, f"{role}_has_fingers {fingers!r}: expected finger_incl or "
+                                             f"finger_excl", line=n)
+                agents[role] = Agent(int(speaker), FINGERS[fingers])
+            if value["prefix"] in out:
+                raise DatasetError(path, f"prefix {value['prefix']} has a second row", line=n)
+            out[value["prefix"]] = agents
     return out
 
 
-def prepare_genea2023(root: str | Path, speakers: set[int] | None = None) -> list[TakeSource]:
+def split_folders(root: Path) -> list[Path]:
+    """The split folders (trn, val, tst) of a GENEA 2023 root, or the root itself when it is one of them."""
+    found = [root / d for d in SPLIT_FOLDERS if (root / d).is_dir()]
+    if not found and root.name in SPLIT_FOLDERS and any((root / r).is_dir() for r in ROLES):
+        return [root]
+    return found
+
+
+def prepare_genea2023(root: str | Path, speakers: set[int] | None = None) -> Prepared:
     """The takes of a GENEA 2023 folder: every agent's BVH with its WAV and TSV, split by folder."""
     root = Path(root)
-    found = [d for d in SPLIT_FOLDERS if (root / d).is_dir()]
-    if not found:
+    if not root.is_dir():
+        raise FileNotFoundError(f"source folder {root} does not exist or is not a folder")
+    folders = split_folders(root)
+    if not folders:
         raise FileNotFoundError(f"{root}: not a GENEA 2023 folder (no {', '.join(SPLIT_FOLDERS)} folders in it)")
-    takes = []
-    for folder in found:
-        metadata = read_metadata(root / folder / "metadata.csv")
-        for role in ROLES:
-            base = root / folder / role
-            stems = {p.stem for sub in ("bvh", "wav", "tsv") for p in (base / sub).glob("*") if p.is_file()}
+    takes, read = [], []
+    for split_dir in folders:
+        roles = [r for r in ROLES if (split_dir / r).is_dir()]
+        if not roles:
+            raise DatasetError(split_dir, f"not a GENEA 2023 split: no {' or '.join(f'{r}/' for r in ROLES)} folder")
+        metadata_csv = split_dir / "metadata.csv"
+        metadata = read_metadata(metadata_csv)
+        read.append(metadata_csv)
+        for role in roles:
+            base = split_dir / role
+            if not any((base / kind).is_dir() for kind in KINDS):
+                raise DatasetError(base, f"no {', '.join(f'{k}/' for k in KINDS)} folder in it")
+            stems = {p.stem for kind, ext in KINDS.items() for p in (base / kind).glob(f"*{ext}")
+                     if p.is_file() and not p.name.startswith(".")}
             for stem in sorted(stems):
                 files = {"bvh": base / "bvh" / f"{stem}.bvh", "wav": base / "wav" / f"{stem}.wav",
                          "words": base / "tsv" / f"{stem}.tsv"}
                 files = {r: (p if p.is_file() else None) for r, p in files.items()}
-                if files["bvh"] is None and folder == "tst":
+                if files["bvh"] is None and split_dir.name == "tst":
                     continue  # the challenge's test inputs: speech to generate for, no motion to store
-                prefix = stem.removesuffix(f"_{role}")
-                speaker = metadata.get(prefix, {}).get(role)
-                if speakers is not None and speaker not in speakers:
-                    continue
-                takes.append(TakeSource(stem, folder, files, meta={
-                    "speaker_id": speaker if speaker is not None else 0, "split": SPLIT_FOLDERS[folder],
-                    "role": role, "listed": speaker is not None, "metadata": str(root / folder / "metadata.csv")}))
-    return sorted(takes, key=lambda t: t.take_id)
+                files["metadata"] = metadata_csv  # the take's speaker: a changed row is a changed take
+                agent = metadata.get(stem.removesuffix(f"_{role}"), {}).get(role)
+                takes.append(TakeSource(stem, split_dir.name, files, meta={
+                    "speaker_id": agent.speaker_id if agent else 0, "has_fingers": agent.has_fingers if agent else None,
+                    "split": SPLIT_FOLDERS[split_dir.name], "role": role, "listed": agent is not None,
+                    "metadata": str(metadata_csv)}))
+    return prepared(takes, walk_files(root), speakers, read=tuple(read))
+
+
+def detect_genea2023(root: Path) -> int:
+    """2 when a trn, val or tst folder holds main-agent/, interloctr/ or metadata.csv (or the folder is one)."""
+    splits = [root / d for d in SPLIT_FOLDERS] + ([root] if root.name in SPLIT_FOLDERS else [])
+    marks = [s / r for s in splits for r in ROLES] + [s / "metadata.csv" for s in splits]
+    return 2 if any(p.exists() for p in marks) else 0
 
 
 def process_genea2023_take(source: TakeSource, options: IngestOptions = IngestOptions(split_rule="folders")
@@ -108,4 +164,4 @@ GENEA_2023 = register(Recipe(
     layout="<root>/{trn,val,tst}/{main-agent,interloctr}/{bvh,wav,tsv}/<prefix>_<role>.*, <root>/<split>/metadata.csv",
     joint_map=GENEA2023, source_fps="30 (BVH Frame Time)", words="tsv/<take>.tsv: start, end, word per line",
     split_rules=("folders",), splits="folders: trn -> train, val -> val, tst -> test",
-    prepare=prepare_genea2023, process=process_genea2023_take))
+    prepare=prepare_genea2023, process=process_genea2023_take, detect=detect_genea2023))

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.datasets.take import IngestOptions, ProcessedTake
-from pipeline.formats.sources import TakeSource
+from pipeline.formats.sources import Prepared, TakeSource
 from pipeline.motion.joint_maps import JointMap
 
 
@@ -22,8 +22,13 @@ class Recipe:
     words: str  # where a take's words come from
     split_rules: tuple[str, ...]  # the first is the default; each described in `splits`
     splits: str
-    prepare: Callable[[Path, set[int] | None], list[TakeSource]]  # a dataset folder -> its takes, sorted
+    # a dataset folder -> its takes (sorted) and the files that are not takes; a folder not in this layout
+    # (or metadata that does not say what it must) raises a DatasetError or FileNotFoundError in one line
+    prepare: Callable[[Path, set[int] | None], Prepared]
     process: Callable[[TakeSource, IngestOptions], ProcessedTake]  # one take -> its arrays, or an InputError
+    # how surely a folder is in this layout, looking only at its top (cheap): 0 not at all, 1 its files are
+    # named as this dataset names them, 2 it holds the dataset's own marker (a metadata file, a folder name)
+    detect: Callable[[Path], int]
 
     def check_split_rule(self, rule: str) -> str:
         """The rule if this dataset has it, else a ValueError listing the ones it has."""

@@ -73,8 +73,9 @@ def test_a_folder_of_another_dataset_is_refused_in_a_second_without_prefect(tmp_
         if wall < 3.0:
             break
     assert proc.returncode == 2
-    assert proc.stderr.splitlines() == [f"gesturedb ingest: {tmp_path / 'beat'}: not a GENEA 2023 folder "
-                                        f"(no trn, val, tst folders in it)"]
+    assert proc.stderr.splitlines() == [(f"gesturedb ingest: {tmp_path / 'beat'}: not a GENEA 2023 folder "
+                                         f"(no trn, val, tst folders in it); it looks like a BEAT v0.2.1 folder: "
+                                         f"give --dataset beat, or leave --dataset out")]
     assert not [m for m in imports if m.split(".")[0] in ("prefect", "torch", "librosa", "sentence_transformers")]
     assert imports[""] > 0.1  # the timings were read
     assert wall < 3.0, f"{wall:.2f} s to refuse a bad --dataset (imports {imports['']:.2f} s)"

@@ -13,7 +13,7 @@ Layouts written (all names as the real datasets spell them):
 - GENEA 2023: <root>/<split>/{main-agent,interloctr}/{bvh,wav,tsv}/<prefix>_<role>.<ext> and
   <root>/<split>/metadata.csv; the main agent's BVH is left out in the splits named by omit_main_bvh
   ("tst" by default), as in the real test inputs.
-- ZEGGS: <root>/clean/<take>.{bvh,wav} and <root>/info.csv (file,style).
+- ZEGGS: <root>/clean/<take>.{bvh,wav} and <root>/info.csv in ZEGGS' published columns (ZEGGS_INFO_HEADER).
 
 The synthetic SMPL-X model (write_smplx_model) stands in for the licensed SMPLX_NEUTRAL_2020.npz: its
 joints at betas = 0 are exactly SMPLX_REST_JOINTS (metres, y up, facing +z, the body's left at +x).
@@ -46,9 +46,11 @@ __all__ = [
     "SMPLX_PARENTS",
     "SMPLX_REST_JOINTS",
     "ZEGGS_FPS",
+    "ZEGGS_INFO_HEADER",
     "ZEGGS_JOINTS",
     "ZEGGS_SAMPLE_RATE",
     "ZEGGS_TAKES",
+    "ZEGGS_VALIDATION",
     "corrupt_beat2_npz",
     "corrupt_genea_tsv",
     "overstate_bvh_frames",
@@ -57,6 +59,7 @@ __all__ = [
     "write_genea2023",
     "write_smplx_model",
     "write_zeggs",
+    "zeggs_info_row",
 ]
 
 # ---------------------------------------------------------------- dataset facts (independent of production code)
@@ -79,7 +82,11 @@ GENEA_PREFIXES: tuple[tuple[str, str, float], ...] = (
     ("val", "val_2023_v0_000", 4.0),
 )
 GENEA_ROLES = ("main-agent", "interloctr")
-GENEA_METADATA_HEADER = "prefix,main-agent_has_fingers,main-agent_id,interloctr_has_fingers,interloctr_id"
+# As genea_challenge_2023's dataset/README.md ("Files") lists the fields and the organisers' baseline
+# (genea-workshop/2023_ivi_baseline, process_data.py) reads them: a header line, then prefix, main agent's numeric
+# id, its finger flag, the interlocutor's id, its flag. The flag's values are the baseline's finger_incl /
+# finger_excl (the README writes fingers_incl / fingers_excl).
+GENEA_METADATA_HEADER = "prefix,main-agent_id,main-agent_has_fingers,interloctr_id,interloctr_has_fingers"
 
 ZEGGS_FPS = 60
 ZEGGS_SAMPLE_RATE = 48000  # ZEGGS ships 48 kHz WAVs
@@ -445,8 +452,8 @@ def write_genea2023(root: str | Path, prefixes: tuple[tuple[str, str, float], ..
     Both roles get bvh/wav/tsv, except no main-agent BVH in the splits of `omit_main_bvh` (the real test
     inputs). BVHs are 30 fps with ZXY rotation channels; joint_positions=True also gives every joint
     Xposition Yposition Zposition channels (constant at its OFFSET), as MotionBuilder exports do.
-    metadata.csv rows: prefix, main-agent finger_incl, numeric speaker id, interlocutor finger_incl (even
-    rows) or finger_excl (odd rows), another numeric id.
+    metadata.csv rows: prefix, numeric main-agent id, finger_incl, another numeric id for the interlocutor,
+    finger_incl (even rows) or finger_excl (odd rows).
     """
     root = Path(root)
     rows: dict[str, list[tuple[str, ...]]] = {}
@@ -456,7 +463,7 @@ def write_genea2023(root: str | Path, prefixes: tuple[tuple[str, str, float], ..
             keep_bvh = not (role == "main-agent" and split in omit_main_bvh)
             _genea_role(root / split, prefix, role, seconds, seed, keep_bvh, joint_positions)
         fingers = "finger_incl" if i % 2 == 0 else "finger_excl"
-        rows.setdefault(split, []).append((prefix, "finger_incl", ids[i % 5], fingers, ids[(i + 1) % 5]))
+        rows.setdefault(split, []).append((prefix, ids[i % 5], "finger_incl", ids[(i + 1) % 5], fingers))
     for split, split_rows in rows.items():
         _write_csv(root / split / "metadata.csv", GENEA_METADATA_HEADER, split_rows)
     return root
@@ -478,12 +485,39 @@ def _zeggs_skeleton() -> tuple[tuple[_Joint, ...], dict[str, tuple[float, float,
     return tuple(joints), ends, _ZEGGS_SCALE * (leg + _ZEGGS_SOLE_CM)
 
 
+# ZEGGS' data/info.csv header as published (ubisoft/ubisoft-laforge-ZeroEGGS, data/info.csv, checked column by
+# column): one row per capture, anim_bvh and audio_filename the original/ file names, validation TRUE/FALSE.
+ZEGGS_INFO_HEADER = ("audio_filename,audio_start_time,audio_end_time,audio_duration,audio_clap_time,anim_fbx_file,"
+                     "anim_start_time,anim_end_time,anim_duration,anim_clap_time,style,capture_session,"
+                     "acting_start_time,acting_end_time,anim_bvh,validation")
+ZEGGS_VALIDATION = ("002_Neutral_1",)  # captures written with validation TRUE (the rest FALSE)
+
+
+def zeggs_info_row(capture: str, validation: bool, n: int = 0) -> tuple[str, ...]:
+    """One info.csv row of a capture (`001_Neutral_0`, `001_Neutral_0_mirror`) in the published value styles:
+    HH:MM:SS:FF timecodes (the second session's audio ones padded with spaces, as there), an empty
+    audio_clap_time, the .fbx name with its capture date, TRUE/FALSE."""
+    original = capture.removesuffix("_mirror")
+    style = capture.split("_")[1]
+    mirror = "_mirror" if capture.endswith("_mirror") else ""
+    pad = "   " if n % 2 else ""
+    start = f"09:{28 + n % 30:02d}:00:01"
+    return (f"{original}.wav", f"{start}{pad}", f"09:{30 + n % 30:02d}:26:12{pad}", f"00:02:26:11{pad}", "",
+            f"20210604_{original}_02{mirror}.fbx", f"09:{28 + n % 30:02d}:03:35", f"09:{30 + n % 30:02d}:18:50",
+            "00:02:15:15", "No Clapping" if n % 3 == 2 else f"09:{28 + n % 30:02d}:10:22", style, "1" if n < 2 else "2",
+            f"09:{28 + n % 30:02d}:15:21", f"09:{30 + n % 30:02d}:16:47", f"{capture}.bvh",
+            "TRUE" if validation else "FALSE")
+
+
 def write_zeggs(root: str | Path, takes: tuple[tuple[str, float], ...] = ZEGGS_TAKES, seed: int = 0, *,
-                joint_positions: bool = False) -> Path:
+                joint_positions: bool = False, validation: tuple[str, ...] = ZEGGS_VALIDATION,
+                info: bool = True) -> Path:
     """Write (take, seconds) takes in the ZEGGS layout under root (60 fps BVH, 48 kHz WAV); returns root.
 
-    Rotation channels are ZYX (BEAT's are XYZ, GENEA's ZXY); joint_positions=True adds position channels to
-    every joint. info.csv: header file,style; file is the take name without extension, style its 2nd field.
+    As the dataset unpacks: <root>/clean/<take>.{bvh,wav} and <root>/info.csv (ZEGGS_INFO_HEADER, a row per
+    take's capture: the take name without `_x_1_0`; validation TRUE for the captures in `validation`);
+    info=False leaves info.csv out. Rotation channels are ZYX (BEAT's are XYZ, GENEA's ZXY);
+    joint_positions=True adds position channels to every joint.
     """
     root = Path(root)
     clean = root / "clean"
@@ -498,7 +532,10 @@ def write_zeggs(root: str | Path, takes: tuple[tuple[str, float], ...] = ZEGGS_T
         words = _speech(speech_rng, seconds, _WORDS)
         write_wav(clean / f"{take}.wav", _render_speech(speech_rng, words, seconds, ZEGGS_SAMPLE_RATE),
                   ZEGGS_SAMPLE_RATE, "PCM_16")
-    _write_csv(root / "info.csv", "file,style", [(take, take.split("_")[1]) for take, _ in takes])
+    if info:
+        captures = [re.sub(r"_x_\d+_\d+$", "", take) for take, _ in takes]
+        _write_csv(root / "info.csv", ZEGGS_INFO_HEADER,
+                   [zeggs_info_row(c, c in validation, n) for n, c in enumerate(captures)])
     return root
 
 

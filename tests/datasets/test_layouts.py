@@ -144,11 +144,12 @@ def test_genea_layout_metadata_and_test_split_without_main_agent_motion(genea):
             for ext in ("wav", "tsv") + (("bvh",) if (split, role) != ("tst", "main-agent") else ()):
                 assert (genea / split / role / ext / f"{prefix}_{role}.{ext}").is_file()
     assert not (genea / "tst" / "main-agent" / "bvh").exists()
-    header = "prefix,main-agent_has_fingers,main-agent_id,interloctr_has_fingers,interloctr_id"
+    # the challenge's published header and column order (genea_challenge_2023 dataset/README.md, "Files")
+    header = "prefix,main-agent_id,main-agent_has_fingers,interloctr_id,interloctr_has_fingers"
     trn = (genea / "trn" / "metadata.csv").read_text().splitlines()
     assert trn[0] == header and [r.split(",")[0] for r in trn[1:]] == ["trn_2023_v0_000", "trn_2023_v0_001"]
     for row in trn[1:]:
-        _, main_fingers, main_id, inter_fingers, inter_id = row.split(",")
+        _, main_id, main_fingers, inter_id, inter_fingers = row.split(",")
         assert {main_fingers, inter_fingers} <= {"finger_incl", "finger_excl"}
         assert main_id.isdigit() and inter_id.isdigit() and main_id != inter_id
     assert (genea / "val" / "metadata.csv").read_text().splitlines()[1].startswith("val_2023_v0_000,")
@@ -201,9 +202,20 @@ def test_zeggs_layout_rates_and_styles(zeggs):
     for take, seconds in L.ZEGGS_TAKES:
         assert (zeggs / "clean" / f"{take}.bvh").is_file()
         assert _wav_info(zeggs / "clean" / f"{take}.wav") == (48000, 1, "PCM_16", round(seconds * 48000))
-    assert (zeggs / "info.csv").read_text().splitlines() == [
-        "file,style", "001_Neutral_0_x_1_0,Neutral", "002_Neutral_1_x_1_0,Neutral", "003_Neutral_2_x_1_0,Neutral",
-        "006_Sad_0_x_1_0,Sad"]
+    # ZEGGS' published data/info.csv: its 16 columns in order, a row per capture named as original/ names it
+    lines = (zeggs / "info.csv").read_text().splitlines()
+    assert lines[0].split(",") == [
+        "audio_filename", "audio_start_time", "audio_end_time", "audio_duration", "audio_clap_time", "anim_fbx_file",
+        "anim_start_time", "anim_end_time", "anim_duration", "anim_clap_time", "style", "capture_session",
+        "acting_start_time", "acting_end_time", "anim_bvh", "validation"]
+    rows = [line.split(",") for line in lines[1:]]
+    assert all(len(r) == 16 for r in rows)
+    assert [(r[0], r[10], r[14], r[15]) for r in rows] == [
+        ("001_Neutral_0.wav", "Neutral", "001_Neutral_0.bvh", "FALSE"),
+        ("002_Neutral_1.wav", "Neutral", "002_Neutral_1.bvh", "TRUE"),
+        ("003_Neutral_2.wav", "Neutral", "003_Neutral_2.bvh", "FALSE"),
+        ("006_Sad_0.wav", "Sad", "006_Sad_0.bvh", "FALSE")]
+    assert rows[0][4] == "" and rows[0][5] == "20210604_001_Neutral_0_02.fbx" and rows[1][1].endswith("   ")
 
 
 def test_zeggs_bvh_is_60fps_beat_named_skeleton_standing_on_the_floor(zeggs):

@@ -26,6 +26,7 @@ from tests.datasets.layouts import (
     write_genea2023,
     write_smplx_model,
     write_zeggs,
+    zeggs_info_row,
 )
 from warehouse.catalog import query
 from warehouse.store import Warehouse
@@ -186,6 +187,8 @@ def zeggs(tmp_path_factory, prefect_harness):
     for ext in ("bvh", "wav"):  # a take whose BVH was cut off in its hierarchy
         shutil.copy(src / "clean" / f"006_Sad_0_x_1_0.{ext}", src / "clean" / f"011_Happy_0_x_1_0.{ext}")
     truncate_file(src / "clean" / "011_Happy_0_x_1_0.bvh", 400)
+    with open(src / "info.csv", "a") as f:
+        f.write(",".join(zeggs_info_row("011_Happy_0", False, 4)) + "\n")
     code = main(["ingest", str(src), "--dataset", "zeggs", "--warehouse", str(root / "wh"), "--quiet"])
     return src, Warehouse(root / "wh"), code, claimed - held
 
@@ -198,9 +201,10 @@ def test_zeggs_styles_split_and_48k_audio_and_no_words(zeggs):
     rows = {r["take_id"]: r for r in _rows(wh, "SELECT t.take_id, t.speaker_id, t.emotion, s.split, "
                                                "a.source_sample_rate, a.sample_rate, a.n_samples, t.n_frames "
                                                "FROM takes t JOIN splits s USING (take_id) JOIN audio a USING (take_id)")}
+    # the default split rule is ZEGGS' own: info.csv's validation column (TRUE for 002_Neutral_1 only)
     assert {t: (r["emotion"], r["split"]) for t, r in rows.items()} == {
         "001_Neutral_0_x_1_0": ("neutral", "train"), "002_Neutral_1_x_1_0": ("neutral", "val"),
-        "003_Neutral_2_x_1_0": ("neutral", "test"), "006_Sad_0_x_1_0": ("sad", "train")}
+        "003_Neutral_2_x_1_0": ("neutral", "train"), "006_Sad_0_x_1_0": ("sad", "train")}
     wav = sf.info(src / "clean" / "001_Neutral_0_x_1_0.wav")
     r = rows["001_Neutral_0_x_1_0"]
     assert (r["source_sample_rate"], r["sample_rate"], wav.samplerate) == (48000, 16000, 48000)
