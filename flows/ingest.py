@@ -14,58 +14,27 @@ from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 import flows.settings  # noqa: F401  (environment first)
+from flows.ingest_plan import (
+    IngestSummary,
+    LakeState,
+    TakeOutcome,
+    ingest_options,
+    progress_line,
+    skip_reason,
+    skipped_files_line,
+)
 from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner, workers_reach_this_prefect
 from pipeline.contract import PIPELINE_VERSION
 from pipeline.datasets import detect_recipe
 from pipeline.datasets import recipe as dataset_recipe
 from pipeline.datasets.take import IngestOptions, commit_id_for
 from pipeline.errors import InputError
-from pipeline.formats.sources import TakeSource, sha256_file, source_hashes
+from pipeline.formats.sources import TakeSource, source_hashes
 from warehouse.catalog import build_catalog
 from warehouse.maintenance import compact, maintain
 from warehouse.rows import error_table, joint_map_table, skeleton_table, take_tables
 from warehouse.runs import record_run
-from warehouse.audio import has_audio
 from warehouse.store import TakeRows, Warehouse
-
-
-@dataclass
-class TakeOutcome:
-    """What happened to one take in one ingest run."""
-
-    take_id: str
-    status: str  # ok, skipped, failed
-    message: str = ""
-    source_frames: int = 0
-    n_frames: int = 0
-    seconds: float = 0.0
-    warnings: int = 0
-
-
-@dataclass
-class IngestSummary:
-    """Counts of one ingest run, plus every take's outcome."""
-
-    warehouse: str
-    outcomes: list[TakeOutcome] = field(default_factory=list)
-    seconds: float = 0.0
-    files_skipped: int = 0  # files in the source folder that are not takes (README, .DS_Store, a stray .txt)
-
-    def count(self, status: str) -> int:
-        return sum(o.status == status for o in self.outcomes)
-
-    @property
-    def line(self) -> str:
-        others = f", {self.files_skipped} files skipped (not takes)" if self.files_skipped else ""
-        return (f"ingest: {len(self.outcomes)} takes: {self.count('ok')} ok, {self.count('skipped')} skipped, "
-                f"{self.count('failed')} failed{others} in {self.seconds:.1f} s -> {self.warehouse}")
-
-
-def skipped_files_line(root: Path, skipped: list[Path], most: int = 5) -> str:
-    """`ingest: 3 files are not takes, skipped: README.md, 2/.DS_Store, 2/readme.txt`: the first few by path."""
-    names = [str(p.relative_to(root)) if p.is_relative_to(root) else str(p) for p in skipped[:most]]
-    more = f" and {len(skipped) - most} more" if len(skipped) > most else ""
-    return f"ingest: {len(skipped)} file(s) in {root} are not takes, skipped: {', '.join(names)}{more}"
 
 
 def _error_rows(source: TakeSource, exc: BaseException, severity: str, attempt: str | None,
@@ -95,11 +64,9 @@ def ingest_take(source: TakeSource, wh: Warehouse, options: IngestOptions,
     t0 = time.perf_counter()
     hashes, source_stat = source_hashes(source, (stats or {}).get(source.take_id))
     commit_id = commit_id_for(hashes, options, PIPELINE_VERSION, dataset)
-    if committed.get(source.take_id) == commit_id:
-        return TakeOutcome(source.take_id, "skipped", "unchanged", seconds=time.perf_counter() - t0)
-    if failed_before.get(source.take_id) == commit_id:
-        return TakeOutcome(source.take_id, "skipped", "failed before, sources unchanged",
-                           seconds=time.perf_counter() - t0)
+    why = skip_reason(source.take_id, commit_id, committed, failed_before)
+    if why is not None:
+        return TakeOutcome(source.take_id, "skipped", why, seconds=time.perf_counter() - t0)
     speaker = source.speaker_id
     try:
         take = dataset_recipe(dataset).process(source, options)
@@ -147,16 +114,6 @@ def batches(sources: list[TakeSource], workers: int, most: int = 8) -> list[list
     """Takes in batches of one Prefect task each: about four per worker, at most `most` takes a batch."""
     size = max(1, min(most, -(-len(sources) // max(1, 4 * workers))))
     return [sources[i:i + size] for i in range(0, len(sources), size)]
-
-
-def _failed_before(wh: Warehouse) -> dict[str, str]:
-    errors = wh.read("ingest_errors", ["take_id", "severity", "stage", "attempt_commit_id", "at"])
-    rows = sorted(zip(*(errors.column(c).to_pylist() for c in errors.column_names)), key=lambda r: r[4])
-    latest: dict[str, str] = {}
-    for take_id, severity, stage, attempt, _ in rows:  # one row per failure event, not per frame
-        if severity == "error" and stage != "io" and attempt:
-            latest[take_id] = attempt
-    return latest
 
 
 @dataclass
@@ -215,7 +172,7 @@ class GroupCommit:
     def report(self, outcome: TakeOutcome) -> None:
         self.done += 1
         if not self.quiet:
-            print(_progress_line(self.done, self.total, outcome), file=sys.stderr, flush=True)
+            print(progress_line(self.done, self.total, outcome), file=sys.stderr, flush=True)
 
 
 def _collect(futures: list, chunks: list[list[TakeSource]], wh: Warehouse, quiet: bool,
@@ -244,13 +201,6 @@ def _collect(futures: list, chunks: list[list[TakeSource]], wh: Warehouse, quiet
     return outcomes
 
 
-def _progress_line(i: int, n: int, o: TakeOutcome) -> str:
-    width = len(str(n))
-    detail = (f"{o.source_frames} -> {o.n_frames} frames" if o.status == "ok" else o.message)
-    warn = f"  ({o.warnings} warning{'s' * (o.warnings != 1)})" if o.warnings else ""
-    return f"[{i:>{width}}/{n}] {o.status:<7} {o.take_id:<24} {detail}{warn}  {o.seconds:.2f} s"
-
-
 @flow(name="ingest", log_prints=False, task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 1))
 def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split_rule: str | None = None,
            rotation_convention: str = "physical", retry_failed: bool = False,
@@ -264,7 +214,7 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     rec = dataset_recipe(dataset) if dataset else detect_recipe(source)
-    options = _options(rec, split_rule, rotation_convention, overlap, smplx_model)
+    options = ingest_options(rec, split_rule, rotation_convention, overlap, smplx_model)
     wh = Warehouse(warehouse).for_run(current_run_id())
     summary = IngestSummary(str(wh.root))
     found = rec.prepare(Path(source), set(speakers) if speakers else None)
@@ -279,13 +229,9 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
     if others:  # speaker ids and joint maps are per dataset: one warehouse, one dataset
         raise ValueError(f"warehouse {wh.root} holds {', '.join(others)} takes; ingest {rec.name} into a "
                          f"warehouse of its own")
-    committed = wh.committed_commits()
-    # takes stored by a gesturedb that kept only their audio's path: read again (same commit id) for their samples
-    for take_id in set(committed) - has_audio(wh.connection()):
-        del committed[take_id]
-    failed_before = {} if retry_failed else _failed_before(wh)
+    state = LakeState.read(wh, retry_failed)
+    committed, failed_before, stats = state.committed, state.failed_before, state.stats
     chunks = batches(sources, _workers())
-    stats = wh.source_stats()
 
     def of(chunk: list[TakeSource], known: dict[str, str]) -> dict[str, str]:
         # each task gets its own takes' records only: a Dask worker is sent what it needs, not the whole lake's
@@ -320,20 +266,6 @@ def _workers() -> int:
     ctx = FlowRunContext.get()
     runner = ctx.task_runner if ctx is not None else None
     return int(getattr(runner, "_max_workers", 0) or getattr(runner, "max_workers", 0) or os.cpu_count() or 1)
-
-
-def _options(rec, split_rule: str | None, rotation_convention: str, overlap: str,
-             smplx_model: str | None) -> IngestOptions:
-    """The ingest options of one run, checked against the dataset's recipe."""
-    if smplx_model is not None:
-        if rec.name != "beat2":
-            raise ValueError(f"--smplx-model is for SMPL-X datasets (beat2), not {rec.name}")
-        if not Path(smplx_model).is_file():
-            raise FileNotFoundError(f"SMPL-X model file {smplx_model} not found")
-    return IngestOptions(rotation_convention=rotation_convention,
-                         split_rule=rec.check_split_rule(split_rule or rec.split_rules[0]), overlap=overlap,
-                         smplx_model=str(Path(smplx_model).resolve()) if smplx_model else None,
-                         smplx_model_sha256=sha256_file(smplx_model) if smplx_model else None)
 
 
 def run_ingest(source: str | Path, warehouse: str | Path, workers: int = 0, runner: str = "threads",

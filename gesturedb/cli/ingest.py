@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from gesturedb.cli.common import (
@@ -178,14 +179,50 @@ def run(args: argparse.Namespace) -> int:
     if args.commit_takes < 1:
         raise ValueError(f"--commit-takes {args.commit_takes}: give at least 1")
     check_ingest_options(args, create=False)
-    check_dataset(args)  # before anything is written: a refused folder leaves no warehouse behind
-    check_ingest_options(args)
+    found = check_dataset(args)  # before anything is written: a refused folder leaves no warehouse behind
+    wh = check_ingest_options(args)
+    if unchanged_rerun(args, wh, found):
+        return 0
     from flows.ingest import run_ingest
 
     summary = run_ingest(args.source, args.warehouse, workers=args.workers, runner=args.runner, speakers=args.speakers,
                          retry_failed=args.retry_failed, quiet=args.quiet, commit_takes=args.commit_takes,
                          **dataset_kwargs(args))
     return 1 if summary.count("failed") else 0
+
+
+def unchanged_rerun(args: argparse.Namespace, wh, found) -> bool:
+    """A re-run on unchanged sources, settled without the flow: every take is skipped, the lake is not
+    touched (as the flow would leave it: no snapshot, no runs row), and the output is the flow's."""
+    import time
+
+    t0 = time.perf_counter()
+    if not wh.exists():
+        return False
+    from flows.ingest_plan import IngestSummary, LakeState, all_unchanged, ingest_options, progress_line
+    from flows.ingest_plan import skipped_files_line
+    from pipeline.datasets import recipe
+    from warehouse.catalog import build_catalog
+
+    build_catalog(wh)  # a lake of an older gesturedb gets its new columns and views, as the flow's run would
+    if set(wh.datasets()) - {args.dataset}:
+        return False  # the flow refuses it, in its words
+    options = ingest_options(recipe(args.dataset), args.split_rule, args.rotation_convention, args.overlap,
+                             str(args.smplx_model) if args.smplx_model else None)
+    outcomes = all_unchanged(found.takes, LakeState.read(wh, args.retry_failed), options, args.dataset)
+    if outcomes is None:
+        return False
+    summary = IngestSummary(str(wh.root), outcomes, files_skipped=len(found.skipped))
+    summary.seconds = time.perf_counter() - t0
+    if not args.quiet:
+        for note in found.notes:
+            print(f"ingest: {note}", file=sys.stderr)
+        if found.skipped:
+            print(skipped_files_line(args.source, found.skipped), file=sys.stderr)
+        for i, outcome in enumerate(outcomes, 1):
+            print(progress_line(i, len(outcomes), outcome), file=sys.stderr)
+        print(summary.line + " (nothing changed: no flow run)", file=sys.stderr)
+    return True
 
 
 def _check_cron(cron: str) -> None:

@@ -82,24 +82,54 @@ def test_a_folder_of_another_dataset_is_refused_in_a_second_without_prefect(tmp_
     assert not (tmp_path / "wh").exists()
 
 
+def _snapshot_ids(wh: Path) -> list[int]:
+    from warehouse.lake import snapshots
+    from warehouse.store import Warehouse
+
+    store = Warehouse(wh)
+    try:
+        return snapshots(store.connection()).column("snapshot_id").to_pylist()
+    finally:
+        store.close()
+
+
+def test_a_no_op_reingest_is_settled_in_a_second_without_prefect(ingested):
+    before = _snapshot_ids(ingested / "wh")
+    argv = ["ingest", str(ingested / "src"), "--warehouse", str(ingested / "wh")]
+    for _ in range(2):  # a second try rides out a moment of load from other work on the machine
+        proc, wall, imports = gesturedb(user_env(), *argv)
+        if wall < 3.0:
+            break
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert lines[0].startswith("[1/1] skipped 2_scott_0_1_1") and "unchanged" in lines[0]
+    assert lines[1].startswith("ingest: 1 takes: 0 ok, 1 skipped, 0 failed") and "no flow run" in lines[1]
+    assert len(lines) == 2 and proc.stdout == "", proc.stderr
+    # every take's commit id was found stored: no flow, no Prefect, and the lake as it was (no snapshot)
+    assert not [m for m in imports if m.split(".")[0] in ("prefect", "torch", "librosa", "sentence_transformers")]
+    assert _snapshot_ids(ingested / "wh") == before
+    assert wall < 3.0, f"{wall:.2f} s for a no-op ingest (imports {imports['']:.2f} s)"
+
+
 @pytest.mark.slow
-def test_a_no_op_reingest_reuses_the_shared_server_quietly(ingested):
+def test_a_changed_take_is_ingested_by_the_flow_on_the_shared_server_quietly(ingested):
     state = Path(os.environ.get("PREFECT_HOME", "~/.prefect")).expanduser() / "gesturedb-server" / "server.json"
     server = json.loads(state.read_text())
+    write_demo_corpus(ingested / "src", (DemoTake("2_scott_0_1_1", 2, 4.0, 2),))  # new motion and audio
     proc, wall, imports = gesturedb(user_env(), "ingest", str(ingested / "src"), "--warehouse",
                                     str(ingested / "wh"))
     assert proc.returncode == 0, proc.stderr
     lines = proc.stderr.splitlines()
-    assert lines[0].startswith("[1/1] skipped 2_scott_0_1_1") and "unchanged" in lines[0]
-    assert lines[1].startswith("ingest: 1 takes: 0 ok, 1 skipped, 0 failed")
+    assert lines[0].startswith("[1/1] ok      2_scott_0_1_1"), proc.stderr
+    assert lines[1].startswith("ingest: 1 takes: 1 ok, 0 skipped, 0 failed") and "no flow run" not in lines[1]
     assert [line for line in lines + proc.stdout.splitlines() if any(n in line for n in NOISE)] == []
     assert len(lines) == 2, proc.stderr
     # The run used the server the first command started: no temporary server, no server code in this process.
     assert json.loads(state.read_text())["pid"] == server["pid"]
-    assert "prefect.server.api.server" not in imports
+    assert "prefect" in imports and "prefect.server.api.server" not in imports
     # Its time is its imports (Prefect, numpy, pyarrow: 2-3 s on an idle machine) plus the flow's own
     # second or two. A temporary server per command, the behaviour this replaces, added the server's import
     # and its subprocess's start (8-12 s here, 15-18 s in all). The bound scales with this process's own
     # import time so that a loaded machine does not fail it; 8 s is the floor on an idle one.
     bound = max(8.0, 2.5 * imports[""])
-    assert wall < bound, f"{wall:.2f} s for a no-op ingest (imports {imports['']:.2f} s)"
+    assert wall < bound, f"{wall:.2f} s for a changed take's ingest (imports {imports['']:.2f} s)"
