@@ -15,6 +15,14 @@ def _pyplot():
     return plt
 
 
+def _save(fig, path: str | Path) -> None:
+    """The PNG whole or not at all: drawn into a temporary beside `path`, renamed onto it."""
+    from pipeline.formats.atomic import atomic_output
+
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+
+
 def code_bar_chart(codes: list[int], fractions: list[float], title: str, path: str | Path) -> Path:
     """Bar chart of the most frequent codes, most frequent first."""
     plt = _pyplot()
@@ -25,7 +33,7 @@ def code_bar_chart(codes: list[int], fractions: list[float], title: str, path: s
     ax.set_ylabel("share of units (%)")
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _save(fig, path)
     plt.close(fig)
     return Path(path)
 
@@ -56,7 +64,7 @@ def alignment_plot(rows: dict[str, list], path: str | Path) -> Path:
     bx.set_title("differences and the cut (overlap rule)")
     bx.legend(loc="upper left")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _save(fig, path)
     plt.close(fig)
     return Path(path)
 
@@ -85,7 +93,7 @@ def stick_figure(positions: np.ndarray, parents: np.ndarray, highlight: set[int]
     ax.set_xlabel("x (cm)")
     ax.set_zlabel("y (cm)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _save(fig, path)
     plt.close(fig)
     return Path(path)
 
