@@ -17,7 +17,7 @@ from pipeline.contract import FPS, SAMPLE_RATE, frame_to_sample
 from pipeline.datasets.beat2 import SMPLX_MODEL_HELP
 from pipeline.evaluation.beat import mean_speeds, semantic_weights
 from pipeline.evaluation.inputs import Reference, Sequences
-from pipeline.evaluation.naming import method_label, query_seed
+from pipeline.evaluation.naming import encoder_profiles, method_label, profiles_line, query_seed
 from pipeline.evaluation.positions import upper_body_chain, upper_body_positions
 from pipeline.evaluation.protocol import (
     GROUND_TRUTH,
@@ -141,10 +141,18 @@ def _sequences(got: SpeakerRun, methods: list[str], fgd: LoadedEncoder | None) -
     return seqs[0], dict(zip(methods, seqs[1:]))
 
 
-def _encoders_line(enc: DatabaseEncoders, fgd: LoadedEncoder | None) -> str:
-    parts = [f"{name} {rec.encoder_id} ({rec.kind})" for name, rec in
-             (("gesture", enc.gesture), ("phase", enc.phase), ("audio", enc.audio), ("text", enc.text)) if rec]
-    parts.append(f"fgd {fgd.encoder_id} ({fgd.kind.name})" if fgd else "fgd none (run `gesturedb train --kind fgd`)")
+def _encoder_rows(enc: DatabaseEncoders, fgd: LoadedEncoder | None) -> dict:
+    """{role: encoders row} of every encoder the run used (None: no text or FGD encoder)."""
+    return {"gesture": enc.gesture, "phase": enc.phase, "audio": enc.audio, "text": enc.text,
+            "fgd": fgd.record if fgd is not None else None}
+
+
+def _encoders_line(rows: dict) -> str:
+    parts = [f"{name} {rec.encoder_id} ({rec.kind}, {rec.profile})" for name, rec in rows.items()
+             if rec is not None and name != "fgd"]
+    fgd = rows.get("fgd")
+    parts.append(f"fgd {fgd.encoder_id} ({fgd.kind}, {fgd.profile})" if fgd is not None
+                 else "fgd none (run `gesturedb train --kind fgd`)")
     return "encoders: " + ", ".join(parts)
 
 
@@ -197,13 +205,17 @@ def evaluate(warehouse: str, split: str = "test", speakers: list[int] | None = N
         raise ValueError(f"no takes in split {split!r} of {wh.root}")
     now = datetime.now(timezone.utc)
     eval_id = hashlib.sha256(f"{now.isoformat()}{split}{speakers}".encode()).hexdigest()[:16]
-    labels = {m: method_label(m, enc.audio.kind) for m in methods}
+    encoder_rows = _encoder_rows(enc, fgd)
+    profiles = encoder_profiles(encoder_rows)
+    caption = profiles_line(encoder_rows)
+    labels = {m: method_label(m, enc.audio.kind, profiles) for m in methods}
     run = {"db_split": db_split, "seed": seed, "max_seconds": max_seconds, "segment_seconds": segment_seconds,
            "methods": methods}
     base = {"evaluation_id": eval_id, "created_at": now, "split": split, "gesture_encoder_id": enc.gesture.encoder_id,
             "phase_encoder_id": enc.phase.encoder_id, "audio_encoder_id": enc.audio.encoder_id,
             "audio_encoder_kind": enc.audio.kind, "text_encoder_id": enc.text.encoder_id if enc.text else None,
-            "fgd_encoder_id": fgd.encoder_id if fgd else None, "run_json": json.dumps(run, sort_keys=True)}
+            "fgd_encoder_id": fgd.encoder_id if fgd else None, "run_json": json.dumps(run, sort_keys=True),
+            "encoder_profiles_json": json.dumps(profiles, sort_keys=True)}
     needs_speed = any(p.name == "beat" for p in chosen)
     all_rows: list[ScoredRow] = []
     records = []
@@ -226,7 +238,7 @@ def evaluate(warehouse: str, split: str = "test", speakers: list[int] | None = N
             print(f"evaluate: speaker {spk}, split {split}, {len(got.truth)} sequences ({n_frames / FPS:.1f} s), "
                   f"database split {db_split}", file=sys.stderr)
             print(f"\nspeaker {spk}, split {split}, {len(got.truth)} sequences, database split {db_split}")
-            print(_encoders_line(enc, fgd))
+            print(_encoders_line(encoder_rows))
         for protocol in (p.for_positions(got.position_joints) for p in chosen):
             rows = score_methods(protocol, seqs, reference)
             for row in rows:
@@ -235,7 +247,7 @@ def evaluate(warehouse: str, split: str = "test", speakers: list[int] | None = N
             all_rows.extend(rows)
             if not quiet:
                 print(protocol.describe())
-                print(format_table(rows))
+                print(format_table(rows, caption=caption))
     if not records:
         raise ValueError(f"no query of at least 1 s in split {split!r}")
     write_evaluations(wh, eval_id, records)

@@ -295,13 +295,16 @@ GENERATIONS = TableSpec("generations", 1, "Every search run: query, parameters, 
     ("search_seconds", pa.float64(), "search time"),
 ), layout="global")
 
-EVALUATIONS = TableSpec("evaluations", 2, "Objective metrics per evaluation run, speaker, method and protocol (v2: the "
-                        "protocol, its parameters and every encoder; v1 rows have no protocol).", (
+EVALUATIONS = TableSpec("evaluations", 3, "Objective metrics per evaluation run, speaker, method and protocol (v2: the "
+                        "protocol, its parameters and every encoder; v1 rows have no protocol; v3: the encoders' "
+                        "profiles, method names that carry them, L1div in metres).", (
     ("evaluation_id", pa.string(), "evaluation run"),
     ("created_at", _ts, "when"),
     ("split", pa.string(), "split of the query takes"),
     ("speaker_id", pa.int32(), "speaker of the queries and the database (metrics never pool speakers)"),
-    ("method", pa.string(), "ground_truth, qpgesture (qpgesture[mfcc] etc. without vq-wav2vec units), random, "
+    ("method", pa.string(), "ground_truth, qpgesture (v3: only with paper or loaded gesture, phase and audio "
+                            + "encoders and vq-wav2vec units; else the profiles and units in brackets: "
+                            + "qpgesture[small], qpgesture[mfcc], qpgesture[small,mfcc], ...), random, "
                             + "audio_only, text_only, no_phase"),
     ("n_sequences", pa.int32(), "query sequences scored"),
     ("gesture_encoder_id", pa.string(), "VQ-VAE"),
@@ -325,8 +328,12 @@ EVALUATIONS = TableSpec("evaluations", 2, "Objective metrics per evaluation run,
     ("fgd", pa.float64(), "Frechet gesture distance in the autoencoder's feature space"),
     ("fgd_raw", pa.float64(), "Frechet distance of the autoencoder's normalised input windows"),
     ("diversity_feature", pa.float64(), "mean L2 between clips' kinetic features, normalised by ground truth"),
-    ("l1div", pa.float64(), "BEAT's L1 divergence from each sequence's mean pose, cm"),
+    ("l1div", pa.float64(), ("BEAT's L1 divergence from each sequence's mean pose: v3 metres over every joint "
+                             "the positions hold (protocol_json l1div_joints); v2 rows cm over the 14 joints")),
     ("srgr", pa.float64(), "BEAT's semantic-relevant gesture recall"),
+    ("encoder_profiles_json", pa.string(),
+     ("v3: the profile each encoder ran at, {gesture, phase, audio, text, fgd}: small, paper, loaded, "
+      "default (MFCC), custom (a paper row trained with other settings) or null")),
 ), partition=None, layout="global")
 
 RUNS = TableSpec("runs", 1, "Every ingest, train and encode run that changed the lake; its snapshots name it.", (

@@ -25,10 +25,13 @@ GENERATE_DESCRIPTION = ("QPGesture's search (steps of 4 codes; audio-unit Levens
 EVALUATE_DESCRIPTION = ("Generate every held-out range of a split from the train-split database of its speaker "
                         "with our search and the baselines (random windows, audio-only, text-only, no phase) and "
                         "score them against ground truth by each protocol: genea (GENEA's jerk, acceleration, CCA, "
-                        "Hellinger distance of wrist speeds, FGD), repr (the scripts of QPGesture's authors: their "
-                        "derivative scale, diversity in feature and raw space, Bailando's beat-align) and beat "
-                        "(BEAT's BeatAlign, L1div, SRGR). Writes one evaluations row per speaker, method and "
-                        "protocol with its parameters and encoders, and prints one table per speaker and protocol.")
+                        "Hellinger distance of all joints' speeds, FGD), repr (the scripts of QPGesture's authors: "
+                        "their derivative scale, wrist speeds, diversity in feature and raw space, Bailando's "
+                        "beat-align) and beat (BeatAlign, L1div in metres, SRGR as EMAGE computes them). Writes one "
+                        "evaluations row per speaker, method and protocol with its parameters and encoders, and "
+                        "prints one table per speaker and protocol, headed by the encoders' profiles; the full "
+                        "method is called qpgesture only with the paper's encoders (qpgesture[small] etc. "
+                        "otherwise).")
 MODES = ["full", "audio_only", "text_only", "no_phase", "random"]
 
 

@@ -1,23 +1,36 @@
-"""BEAT's metrics (PantoMatrix: BEAT 2022 and EMAGE utils/metric.py): BeatAlign, L1div and SRGR.
+"""BEAT's metrics as EMAGE evaluates them (PantoMatrix/PantoMatrix scripts/EMAGE_2024: test.py,
+emage_trainer.py `test`, utils/metric.py): BeatAlign, L1div and SRGR. Each constant is cited where it is set.
 
 Definitions, as the code computes them:
-- BeatAlign (`alignment(sigma=0.3, order=7)`, EMAGE's trainer): the first and last 2 s of a sequence are
-  skipped (`align_mask`). Speech onsets: librosa.onset.onset_detect(units="time", hop 512) of the trimmed
-  audio. Motion beats, per joint: the speed from central differences (one-sided at the ends) over dt, divided
-  by that joint's mean speed over the training data; its strict local minima with `order` frames on either
-  side (scipy argrelextrema) inside the trimmed range, kept where the normalised speed exceeds 0.3. The score
-  of a joint is the mean over onsets of exp(-d^2 / (2 sigma^2)), d (s) the distance to its nearest beat
-  (`GAHR`); a sequence scores the mean over the upper-body joints, and sequences are averaged weighted by
-  their trimmed length. (EMAGE tests the 0.3 threshold at the untrimmed index of a trimmed-range beat; here
-  the threshold is read at the beat's own frame.)
-- L1div (`L1div`): per sequence, sum over frames and coordinates of |x - the sequence's mean pose|; summed
-  over sequences and divided by their total frame count.
+- BeatAlign (`alignment(sigma=0.3, order=7)`, test.py BaseTrainer.__init__): the first and last 2 s of a
+  sequence are skipped (`align_mask = 60` frames at EMAGE's 30 fps). Speech onsets:
+  librosa.onset.onset_detect(units="time", hop 512) of the trimmed audio. Motion beats, per joint: the speed
+  from central differences (one-sided at the ends) over dt, divided by that joint's mean speed over the training
+  data; its strict local minima with `order` frames on either side (scipy argrelextrema) inside the trimmed
+  range, kept where the normalised speed exceeds 0.3. EMAGE runs at 30 fps (emage_trainer.py passes 30 to
+  load_pose and calculate_align), so its window is 7 frames of 30 fps, +-0.233 s; at 60 fps the same window is
+  14 frames (`order_frames`; order 7 at 60 fps would be +-0.117 s). The score of a joint is the mean over
+  onsets of exp(-d^2 / (2 sigma^2)), d (s) the distance to its nearest beat (`GAHR`); a sequence scores the
+  mean over the upper-body joints, and sequences are averaged weighted by their trimmed length. (EMAGE tests
+  the 0.3 threshold at the untrimmed index of a trimmed-range beat; here the threshold is read at the beat's
+  own frame.)
+- L1div (`L1div.run`): per sequence, sum over frames and coordinates of |x - the sequence's mean pose|; summed
+  over sequences and divided by their total frame count. EMAGE feeds it the 55 SMPL-X joints of the generated
+  motion in metres (emage_trainer.py test: `joints_rec = ...[:, :55*3]`, `self.l1_calculator.run(joints_rec)`).
+  The warehouse holds only the upper-body rotations, so here it runs over every joint the positions hold
+  (BEAT: the 14 joints above Spine, relative to Spine; `l1div_joints`), in metres (BEAT's BVH offsets are cm):
+  the same unit as EMAGE's, over fewer joints, so still not EMAGE's numbers.
 - SRGR (`SRGR(threshold, joints)`): a joint of a frame is recalled when the L1 distance (|dx|+|dy|+|dz|)
-  between generated and real position is below the threshold; recalls are weighted by the frame's semantic
-  score (the score of the BEAT .txt label that covers it, 0 where none does) times 1 / 0.165 ("srgr == 0.165
-  when all success"); a sequence's rate is the weighted recalls over frames x joints, and sequences are
-  averaged weighted by their frame counts. The code thresholds BEAT's own pose units at 0.1; positions here
-  are in cm and the default threshold is 10 cm (0.1 m).
+  between generated and real position is below the threshold (0.1, SRGR's default, here metres); recalls are
+  weighted by the frame's semantic score (the score of the BEAT .txt label that covers it, 0 where none does)
+  times 1 / 0.165 ("srgr == 0.165 when all success"); a sequence's rate is the weighted recalls over frames x
+  joints, and sequences are averaged weighted by their frame counts.
+
+The protocol follows EMAGE only. BEAT_2022's own evaluation (scripts/BEAT_2022 camn_trainer.py and test.py)
+used `alignment(0.3, 2)` at 15 fps (utils/config.py `--pose_fps` default 15) on the frame differences of
+Euler-angle channels, scoring one joint's beats against librosa's RMS-backtracked onsets, and `SRGR(4, 47)` and
+L1div on the de-normalised Euler angles (degrees) of 47 joints, fingers included. The warehouse stores neither
+finger rotations nor Euler angles of them, so no `beat2022` protocol is offered.
 """
 from __future__ import annotations
 
@@ -34,10 +47,14 @@ from pipeline.evaluation.inputs import Reference, Sequences
 from pipeline.evaluation.positions import POSITION_JOINTS, joint_indices
 from pipeline.evaluation.reprgesture import beat_align_score
 
-# EMAGE's alignment keeps motion beats only where speed / mean speed exceeds this.
+# EMAGE's alignment keeps motion beats only where speed / mean speed exceeds this:
+# scripts/EMAGE_2024/utils/metric.py alignment.__init__, `self.threshold = 0.3`.
 SPEED_THRESHOLD = 0.3
-# BEAT's SRGR rescales by this ("srgr == 0.165 when all success, scale range to [0, 1]").
+# SRGR rescales by this: utils/metric.py SRGR.run, "srgr == 0.165 when all success, scale range to [0, 1]",
+# `success[i, :] *= semantic[i] * (1/0.165)`.
 SRGR_SCALE = 1.0 / 0.165
+# The positions are in cm (BEAT's BVH offsets); EMAGE's SMPL-X joints are in metres.
+METRES_PER_POSITION_UNIT = 0.01
 
 
 # --- BeatAlign -----------------------------------------------------------------------------------
@@ -134,56 +151,75 @@ def srgr_rate(gen: np.ndarray, truth: np.ndarray, weights: np.ndarray, threshold
 
 @dataclass(frozen=True)
 class BeatProtocol(ProtocolBase):
-    """BEAT's BeatAlign, L1div and SRGR with every parameter the code fixes."""
+    """EMAGE's BeatAlign, L1div and SRGR with every parameter its code fixes (metres for L1div and SRGR)."""
 
     name: ClassVar[str] = "beat"
-    source: ClassVar[str] = "PantoMatrix/PantoMatrix BEAT_2022 + EMAGE_2024 utils/metric.py"
+    source: ClassVar[str] = "PantoMatrix/PantoMatrix scripts/EMAGE_2024 test.py + utils/metric.py"
     columns: ClassVar[tuple[tuple[str, str, int], ...]] = (
-        ("beat_align", "BeatAlign", 3), ("l1div", "L1div", 2), ("srgr", "SRGR", 3))
+        ("beat_align", "BeatAlign", 3), ("l1div", "L1div (m)", 3), ("srgr", "SRGR", 3))
 
-    fps: float = FPS
-    sample_rate: int = SAMPLE_RATE
-    sigma_s: float = 0.3  # alignment(0.3, ...)
-    order: int = 7  # argrelextrema order, in frames of this fps (EMAGE ran at 30 fps)
-    trim_s: float = 2.0  # align_mask: 60 frames at 30 fps skipped at both ends
-    speed_threshold: float = SPEED_THRESHOLD
-    onset_hop: int = 512  # EMAGE's hop_length
-    joints: tuple[str, ...] = POSITION_JOINTS  # EMAGE's upper_body: spine to wrists
+    fps: float = FPS  # frame rate of the positions (pipeline.contract)
+    sample_rate: int = SAMPLE_RATE  # utils/metric.py alignment.load_audio: `sr_audio=16000`
+    sigma_s: float = 0.3  # test.py BaseTrainer.__init__: `metric.alignment(0.3, 7, ...)`, GAHR's sigma in s
+    order: int = 7  # the same call's order: argrelextrema's window, in frames at order_fps
+    # emage_trainer.py test: `load_pose(joints_rec, self.align_mask, n-self.align_mask, 30, True)`: EMAGE's 30 fps
+    order_fps: float = 30.0
+    trim_s: float = 2.0  # test.py BaseTrainer.__init__: `self.align_mask = 60`, frames at 30 fps
+    speed_threshold: float = SPEED_THRESHOLD  # utils/metric.py alignment.__init__: `self.threshold = 0.3`
+    onset_hop: int = 512  # utils/metric.py alignment.load_audio: `hop_length = 512`
+    # test.py: `upper_body=[3,6,9,12,13,14,15,16,17,18,19,20,21]`, SMPL-X spine1 .. the wrists; here the
+    # upper-body joints above Spine (Spine itself is the positions' fixed origin)
+    joints: tuple[str, ...] = POSITION_JOINTS
     available: tuple[str, ...] = POSITION_JOINTS  # the joints the positions hold, in order (for_positions)
+    # test.py: `metric.alignment(..., self.train_data.avg_vel, ...)` (mean_vel_smplxflame_30.npy): `mmae`
     speed_normaliser: str = "database split mean speed per joint"
-    srgr_threshold_cm: float = 10.0
-    srgr_scale: float = SRGR_SCALE
+    metres_per_unit: float = METRES_PER_POSITION_UNIT  # cm positions to EMAGE's metres (L1div, SRGR)
+    srgr_threshold_m: float = 0.1  # utils/metric.py SRGR.__init__: `threshold=0.1`, on an L1 distance (run)
+    srgr_scale: float = SRGR_SCALE  # utils/metric.py SRGR.run: `* (1/0.165)`
+
+    @property
+    def order_frames(self) -> int:
+        """argrelextrema's order in frames of this fps: EMAGE's window, `order` frames at `order_fps`."""
+        return max(1, round(self.order * self.fps / self.order_fps))
+
+    def derived(self) -> dict[str, object]:
+        """The window in this fps's frames and seconds, and the joints and unit of L1div and SRGR."""
+        return {"order_frames": self.order_frames, "order_window_s": self.order / self.order_fps,
+                "l1div_joints": self.available, "l1div_unit": "m", "srgr_unit": "m"}
 
     def beat_align(self, seqs: Sequences, ref: Reference) -> float:
         """Trimmed-length-weighted mean over sequences of the joints' mean beat-align score."""
         if not ref.audio or ref.mean_speed is None:
             return float("nan")
         idx = joint_indices(self.joints, self.available)
-        trim = round(self.trim_s * self.fps)
+        trim, order = round(self.trim_s * self.fps), self.order_frames
         onsets = ref.cached(("beat_onsets", self.sample_rate, self.onset_hop, self.trim_s), lambda: [
             onset_times(a, self.sample_rate, self.onset_hop, self.trim_s) for a in ref.audio])
         scores, weights = [], []
         for p, o in zip(seqs.positions, onsets):  # one score per sequence
-            if len(p) - 2 * trim < 2 * self.order + 1:
+            if len(p) - 2 * trim < 2 * order + 1:
                 continue  # nothing left between the trimmed ends
-            beats = joint_beats(np.asarray(p)[:, idx], ref.mean_speed[idx], self.fps, self.order, trim,
+            beats = joint_beats(np.asarray(p)[:, idx], ref.mean_speed[idx], self.fps, order, trim,
                                 self.speed_threshold)
             scores.append(sequence_beat_align(beats, o, self.sigma_s))
             weights.append(len(p) - 2 * trim)
         return weighted_mean(scores, weights)
 
+    def l1div(self, seqs: Sequences) -> float:
+        """L1div in metres over every joint the positions hold."""
+        return l1_divergence([np.asarray(p, np.float64) * self.metres_per_unit for p in seqs.positions])
+
     def srgr(self, seqs: Sequences, ref: Reference) -> float:
-        """Frame-weighted mean over sequences of SRGR against the ground truth; NaN without semantic scores."""
+        """Frame-weighted mean over sequences of SRGR against the ground truth (metres); NaN without semantic
+        scores."""
         if not ref.semantic:
             return float("nan")
-        idx = joint_indices(self.joints, self.available)
-        rates = [srgr_rate(np.asarray(g)[:, idx], np.asarray(t)[:, idx], w, self.srgr_threshold_cm, self.srgr_scale)
+        idx, m = joint_indices(self.joints, self.available), self.metres_per_unit
+        rates = [srgr_rate(np.asarray(g)[:, idx] * m, np.asarray(t)[:, idx] * m, w, self.srgr_threshold_m,
+                           self.srgr_scale)
                  for g, t, w in zip(seqs.positions, ref.truth.positions, ref.semantic)]
         return weighted_mean(rates, [min(len(g), len(t)) for g, t in zip(seqs.positions, ref.truth.positions)])
 
     def score(self, seqs: Sequences, ref: Reference) -> dict[str, float | MeanStd]:
         """Every metric of this protocol for one method's sequences against the speaker's reference."""
-        idx = joint_indices(self.joints, self.available)
-        return {"beat_align": self.beat_align(seqs, ref),
-                "l1div": l1_divergence([np.asarray(p)[:, idx] for p in seqs.positions]),
-                "srgr": self.srgr(seqs, ref)}
+        return {"beat_align": self.beat_align(seqs, ref), "l1div": self.l1div(seqs), "srgr": self.srgr(seqs, ref)}

@@ -96,12 +96,19 @@ class ProtocolBase:
     columns: ClassVar[tuple[tuple[str, str, int], ...]]  # (metric key, header, decimals) in table order
 
     def params(self) -> dict[str, Any]:
-        """Every parameter, JSON-ready (tuples as lists), with the protocol's name and source."""
+        """Every parameter, JSON-ready (tuples as lists), with the protocol's name and source, and the values
+        derived from them (`derived`)."""
         out: dict[str, Any] = {"protocol": self.name, "source": self.source}
         for f in fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
             out[f.name] = list(value) if isinstance(value, tuple) else value
+        for k, value in self.derived().items():
+            out[k] = list(value) if isinstance(value, tuple) else value
         return out
+
+    def derived(self) -> dict[str, Any]:
+        """Values the metrics use that follow from the parameters (a window in this fps's frames, a joint set)."""
+        return {}
 
     def for_positions(self, available: tuple[str, ...]) -> Any:
         """This protocol on positions holding `available` joints: the joints it names that a dataset lacks

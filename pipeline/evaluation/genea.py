@@ -1,5 +1,6 @@
 """The GENEA numerical evaluations: average jerk and acceleration, speed histograms and their Hellinger
-distance, CCA, and FGD (genea-workshop/genea_numerical_evaluations, Kucherenko, Kaneko et al.).
+distance, CCA, and FGD (genea-workshop/genea_numerical_evaluations, Kucherenko, Kaneko et al.; the constants
+below are those of its commit 3c7901c7, each cited where it is set).
 
 Definitions, as the scripts compute them:
 - average jerk / acceleration (calk_jerk_or_acceleration.py): the norm of every joint's third (second)
@@ -8,14 +9,15 @@ Definitions, as the scripts compute them:
   table shows mean ± population std over sequences.
 - speed histogram (calc_histogram.py): |p[t+1] - p[t]| x frame rate of every joint, counted per joint in the
   bins np.arange(0, max + width, width) (max 49 cm/s, width 1 by default); faster steps fall outside.
-  All sequences of a system are pooled.
-- Hellinger distance (hellinger_distance.py): sqrt(1 - sum sqrt(p q)) of normalised histograms; the script
-  compares the two wrists' histograms. Its released form divides the wrists' count of every bin by the
-  count of all joints in that bin (`hist_normalisation="per_bin_total"`); the default adds the wrists'
-  counts and normalises the sum, which is the distribution of wrist speeds the script's plots describe.
-- CCA (calc_cca.py, cca.py): sklearn's CCA(n_components=1) fitted to the pair after dropping coordinates
-  whose std is at most 1e-8, and the Pearson correlation of the two projections; per sequence (each pair
-  cut to its common length) and globally (all pairs concatenated).
+  All sequences of a system are pooled. make_histogram appends the sum over all joints as the last column,
+  "Total".
+- Hellinger distance (hellinger_distance.py): sqrt(1 - sum sqrt(p q)) of normalised histograms. GENEA's
+  get_histograms reads the last column, `original_array[:, -1]`: the all-joint "Total" (every joint the
+  positions hold). The wrists-only histogram is the variant of QPGesture's authors (reprgesture.py).
+- CCA (calc_cca.py, cca.py): sklearn's CCA(n_components=1, max_iter=1500) (find_CCA_scaling_vectors; the
+  model calc_cca.py hands to calculate_CCA_score, which refits it on each pair) fitted to the pair after
+  dropping coordinates whose std is at most 1e-8, and the Pearson correlation of the two projections; per
+  sequence (each pair cut to its common length) and globally (all pairs concatenated).
 - FGD (FGD/): the Fréchet distance of autoencoder features of windows, in fgd.py.
 """
 from __future__ import annotations
@@ -40,8 +42,13 @@ from pipeline.evaluation.fgd import sample_frechet_distance
 from pipeline.evaluation.inputs import Reference, Sequences
 from pipeline.evaluation.positions import POSITION_JOINTS, joint_indices
 
-# GENEA drops coordinates whose std is at most this before CCA (a fixed joint has no correlation).
+# GENEA drops coordinates whose std is at most this before CCA (a fixed joint has no correlation):
+# genea_numerical_evaluations cca.py, calculate_CCA_score: `np.where(std_of_array_one > 1e-8)`.
 CONSTANT_DIM_STD = 1e-8
+# genea_numerical_evaluations cca.py line 19 (find_CCA_scaling_vectors): `CCA(n_components=1, max_iter=1500)`.
+GENEA_CCA_MAX_ITER = 1500
+# sklearn's CCA default tolerance, which cca.py keeps (it passes no `tol`).
+SKLEARN_CCA_TOL = 1e-6
 # Ridge of the closed-form CCA solver: keeps the whitening finite for collinear joints.
 CCA_RIDGE = 1e-6
 CCA_SOLVERS = ("sklearn", "closed_form")
@@ -144,13 +151,14 @@ def _closed_form_projections(x: np.ndarray, y: np.ndarray, ridge: float) -> tupl
     return x @ (wx @ u[:, 0]), y @ (wy @ vt[0])
 
 
-def cca_score(first: np.ndarray, second: np.ndarray, solver: str = "sklearn", max_iter: int = 500,
-              min_std: float = CONSTANT_DIM_STD) -> float:
+def cca_score(first: np.ndarray, second: np.ndarray, solver: str = "sklearn", max_iter: int = GENEA_CCA_MAX_ITER,
+              min_std: float = CONSTANT_DIM_STD, tol: float = SKLEARN_CCA_TOL) -> float:
     """First canonical correlation of two (F, D) or (F, J, 3) arrays of equal frame count (GENEA's
     calculate_CCA_score): constant coordinates dropped, the CCA fitted, Pearson's r of the projections.
 
-    solver "sklearn" is GENEA's sklearn CCA(n_components=1) (iterative, `max_iter`); "closed_form" solves the
-    same problem exactly by an SVD. NaN when a side has no varying coordinate.
+    solver "sklearn" is GENEA's sklearn CCA(n_components=1) (iterative: `max_iter` NIPALS iterations, stopping
+    early at `tol`); "closed_form" solves the same problem exactly by an SVD. NaN when a side has no varying
+    coordinate.
     """
     x, y = frames_by_dims(first), frames_by_dims(second)
     if x.shape[0] != y.shape[0]:
@@ -169,7 +177,7 @@ def cca_score(first: np.ndarray, second: np.ndarray, solver: str = "sklearn", ma
         # only spin when the cores are busy
         with warnings.catch_warnings(), threadpool_limits(1):
             warnings.simplefilter("ignore", ConvergenceWarning)
-            a, b = CCA(n_components=1, max_iter=max_iter).fit(x, y).transform(x, y)
+            a, b = CCA(n_components=1, max_iter=max_iter, tol=tol).fit(x, y).transform(x, y)
         return _pearson(a[:, 0], b[:, 0])
     if solver == "closed_form":
         return _pearson(*_closed_form_projections(x, y, CCA_RIDGE))
@@ -211,18 +219,26 @@ class GeneaProtocol(ProtocolBase):
         ("jerk", "Jerk", 2), ("acceleration", "Acceleration", 2), ("global_cca", "Global CCA", 3),
         ("cca", "Per-seq CCA", 3), ("hellinger", "Hellinger", 3), ("fgd", "FGD", 3), ("fgd_raw", "FGD raw", 1))
 
-    fps: float = FPS  # frame rate of the positions
-    derivative_fps: float = FPS  # what frame differences are multiplied by: the data's own rate here
-    joints: tuple[str, ...] = POSITION_JOINTS  # joints of jerk, acceleration and CCA
+    fps: float = FPS  # frame rate of the positions (pipeline.contract)
+    # What frame differences are multiplied by: the data's own rate here. calc_histogram.py's compute_velocity
+    # writes its data's rate into the code (`return vel_norms * 30`), as calk_jerk_or_acceleration.py does.
+    derivative_fps: float = FPS
+    joints: tuple[str, ...] = POSITION_JOINTS  # joints of jerk, acceleration and CCA: every joint the positions hold
     available: tuple[str, ...] = POSITION_JOINTS  # the joints the positions hold, in order (for_positions)
-    hist_joints: tuple[str, ...] = WRISTS  # the histograms hellinger_distance.py compares
-    hist_bin_width: float = 1.0  # cm/s, calc_histogram.py's default -w 1
-    hist_max_speed: float = 49.0  # cm/s: bins np.arange(0, 49 + w, w)
+    # hellinger_distance.py get_histograms: `actual_hist = original_array[:, -1]`, the "Total" column that
+    # calc_histogram.py make_histogram appends (`predicted_total = np.sum(predicted_hists, axis=0)`, all joints)
+    hist_joints: tuple[str, ...] = POSITION_JOINTS
+    hist_bin_width: float = 1.0  # cm/s: calc_histogram.py main, `--width` default=1
+    hist_max_speed: float = 49.0  # cm/s: calc_histogram.py make_histogram, `bins = np.arange(0, 49 + width, width)`
+    # "Total" is the joints' counts added; hellinger_distance.py `normalize(hist)` divides by its sum
     hist_normalisation: str = "sum"
-    cca_solver: str = "sklearn"
-    cca_max_iter: int = 500  # sklearn's default, which cca.py keeps
-    cca_min_std: float = CONSTANT_DIM_STD
-    fgd_stride: int = 0  # stride of the FGD windows; 0: half the autoencoder's window (make_tensor)
+    cca_solver: str = "sklearn"  # cca.py: `from sklearn.cross_decomposition import CCA`
+    cca_max_iter: int = GENEA_CCA_MAX_ITER  # cca.py line 19: CCA(n_components=1, max_iter=1500)
+    cca_tol: float = SKLEARN_CCA_TOL  # cca.py passes no tol: sklearn's default 1e-06
+    cca_min_std: float = CONSTANT_DIM_STD  # cca.py calculate_CCA_score: std > 1e-8 kept
+    # stride of the FGD windows; 0: half the autoencoder's window, FGD/train_AE.py make_tensor
+    # (`stride = n_frames // 2 if stride is None else stride`)
+    fgd_stride: int = 0
 
     def _joints(self, sequences: Sequence[np.ndarray], joints: Sequence[str]) -> list[np.ndarray]:
         idx = joint_indices(joints, self.available)
@@ -236,7 +252,8 @@ class GeneaProtocol(ProtocolBase):
     def kinematics(self, seqs: Sequences, ref: Reference) -> dict[str, float | MeanStd]:
         """Jerk, acceleration, CCA and the Hellinger distance (the part the Repr variant shares)."""
         pos, gt = self._joints(seqs.positions, self.joints), self._joints(ref.truth.positions, self.joints)
-        cca = {"solver": self.cca_solver, "max_iter": self.cca_max_iter, "min_std": self.cca_min_std}
+        cca = {"solver": self.cca_solver, "max_iter": self.cca_max_iter, "min_std": self.cca_min_std,
+               "tol": self.cca_tol}
         key = ("cca", id(ref.truth), self.joints, *cca.values())  # the same CCA whatever the derivative scale
         both = seqs.cached(key, lambda: (global_cca(pos, gt, **cca), per_sequence_cca(pos, gt, **cca)))
         return {

@@ -39,7 +39,7 @@ def get_protocol(name: str) -> ProtocolBase:
 class ScoredRow:
     """One method's metrics by one protocol on one speaker's sequences."""
 
-    method: str  # ground_truth, qpgesture (or qpgesture[<units>]), random, audio_only, ...
+    method: str  # ground_truth, qpgesture (or qpgesture[small], qpgesture[mfcc], ...), random, audio_only, ...
     protocol: ProtocolBase
     values: dict[str, float | MeanStd] = field(default_factory=dict)
     speaker_id: int | None = None
@@ -73,8 +73,10 @@ def _cell(value: float | MeanStd | None, digits: int) -> str:
     return "-" if value is None or np.isnan(value) else f"{value:.{digits}f}"
 
 
-def format_table(rows: Sequence[ScoredRow], ground_truth_label: str = "Ground Truth") -> str:
-    """A plain-text table of one protocol's rows: names left, numbers right-aligned, the ground truth first."""
+def format_table(rows: Sequence[ScoredRow], ground_truth_label: str = "Ground Truth",
+                 caption: str | None = None) -> str:
+    """A plain-text table of one protocol's rows: names left, numbers right-aligned, the ground truth first;
+    `caption` (the encoder profiles that ran, naming.profiles_line) heads it."""
     if not rows:
         return ""
     protocol = rows[0].protocol
@@ -89,4 +91,5 @@ def format_table(rows: Sequence[ScoredRow], ground_truth_label: str = "Ground Tr
     def render(line: list[str]) -> str:
         return " | ".join([line[0].ljust(widths[0])] + [v.rjust(w) for v, w in zip(line[1:], widths[1:])])
 
-    return "\n".join([render(cells[0]), "-+-".join("-" * w for w in widths)] + [render(line) for line in cells[1:]])
+    lines = [render(cells[0]), "-+-".join("-" * w for w in widths)] + [render(line) for line in cells[1:]]
+    return "\n".join(([caption] if caption else []) + lines)

@@ -5,6 +5,12 @@ and Bailando's beat-align score.
 What differs from GENEA:
 - calk_jerk_or_acceleration.py and calc_histogram.py multiply frame differences by 20 ("frame rate was 20
   fps") whatever the data's rate; the histogram's bins run to 59 cm/s.
+- hellinger_distance.py compares the wrists, not GENEA's all-joint "Total": get_histograms reads
+  `(original_array[:, -2] + original_array[:, -5]) / original_array[:, -1]`, the two wrists' counts divided bin
+  by bin by all joints' count. Here the wrists' counts are added and normalised (hist_normalisation "sum", the
+  distribution of wrist speeds); "per_bin_total" is the released division.
+- cca.py's find_CCA_scaling_vectors builds `CCA(n_components=1)` (UnifiedGesture genea_numerical_evaluations
+  cca.py line 19): sklearn's default max_iter=500, where GENEA's cca.py sets 1500.
 - Diversity.py, in feature space: Bailando's kinetic features of a clip (per joint the mean horizontal and
   vertical kinetic energy of a velocity averaged over +-2 frames, and the mean magnitude of an acceleration
   averaged the same way), normalised by the ground truth's per-feature mean and std (+1e-10), then the mean
@@ -29,7 +35,7 @@ from scipy.signal import argrelextrema
 
 from pipeline.contract import AUDIO_HOP, FPS, FRAMES_PER_WINDOW, SAMPLE_RATE
 from pipeline.evaluation.common import MeanStd, check_positions, clips, mean_pair_distance
-from pipeline.evaluation.genea import GeneaProtocol, fgd_pair
+from pipeline.evaluation.genea import WRISTS, GeneaProtocol, fgd_pair
 from pipeline.evaluation.inputs import Reference, Sequences
 
 # Diversity.py's normalisation: (f - mean) / (std + this).
@@ -142,6 +148,11 @@ class ReprProtocol(GeneaProtocol):
 
     derivative_fps: float = 20.0  # written into calk_jerk_or_acceleration.py and calc_histogram.py
     hist_max_speed: float = 59.0  # cm/s: bins np.arange(0, 59 + w, w)
+    # UnifiedGesture / ReprGesture hellinger_distance.py get_histograms: columns -2 and -5, "for wrists"
+    hist_joints: tuple[str, ...] = WRISTS
+    # UnifiedGesture genea_numerical_evaluations cca.py line 19: `CCA(n_components=1)`, sklearn's max_iter=500
+    # (ReprGesture's genea_numerical_evaluations_1/calc_cca.py imports its own cca.py, not available to check)
+    cca_max_iter: int = 500
     clip_frames: int = FRAMES_PER_WINDOW  # diversity clips: the search's 4 s window
     kinetic_window: int = 2  # KineticFeatures' sliding_window
     up_axis: int = 1  # y up, as BEAT's BVH and KineticFeatures' default

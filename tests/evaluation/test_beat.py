@@ -82,6 +82,42 @@ def test_protocol_beat_align_skips_the_first_and_last_two_seconds():
     assert untrimmed < 0.8
 
 
+def test_the_window_is_emages_7_frames_at_30_fps():
+    # EMAGE: argrelextrema(order=7) on 30 fps speeds, a minimum must undercut 7 frames = 7/30 s either side.
+    # At 60 fps that is 14 frames (order 7 at 60 fps would be 7/60 s).
+    assert (BeatProtocol().order_frames, BeatProtocol(fps=30.0).order_frames) == (14, 7)
+    assert BeatProtocol(fps=120.0).order_frames == 28 and BeatProtocol().params()["order_window_s"] == 7 / 30
+    # Speed minima every 0.2 s (12 frames at 60 fps), alternately deep (0.5 at t = 0.4 k) and shallow (0.7):
+    # speed 1 - 0.4 cos(2 pi t / 0.2) - 0.1 cos(pi t / 0.2). Within +-7/30 s of a shallow minimum lies a deeper
+    # one, 0.2 s away, so EMAGE's window keeps only the deep ones; a +-7/60 s window keeps both.
+    def swing(fps: float) -> np.ndarray:
+        t = np.arange(int(6 * fps)) / fps
+        speed = 1 - 0.4 * np.cos(2 * np.pi * t / 0.2) - 0.1 * np.cos(np.pi * t / 0.2)
+        p = np.zeros((t.size, 1, 3))
+        p[1:, 0, 0] = np.cumsum((speed[1:] + speed[:-1]) / 2) / fps  # x(t) with x' = speed, the trapezoid rule
+        return p
+
+    deep = np.arange(1, 15) * 0.4  # 0.4 .. 5.6 s (the minimum at 0 is the first frame: no left side)
+    for fps in (60.0, 30.0):
+        beats = joint_beats(swing(fps), np.ones(1), fps, order=BeatProtocol(fps=fps).order_frames)[0]
+        assert beats == pytest.approx(deep, abs=1.5 / fps), fps
+    both = joint_beats(swing(60.0), np.ones(1), 60.0, order=7)[0]  # order 7 at 60 fps: every 0.2 s
+    assert both == pytest.approx(np.arange(1, 30) * 0.2, abs=1.5 / 60)
+
+
+def test_l1div_in_metres_over_every_joint():
+    # One joint moving 0 -> 200 cm along x, one 0 -> 100 cm along y, the rest still (positions are cm): per
+    # sequence |x - mean| sums to 100 + 100 cm and 50 + 50 cm over 2 frames, 300 cm = 3 m over 2 frames: 1.5 m.
+    p = np.zeros((2, 14, 3))
+    p[1, 0, 0], p[1, 13, 1] = 200.0, 100.0
+    protocol = BeatProtocol(joints=("Spine1",))  # BeatAlign's and SRGR's joints do not narrow L1div
+    assert protocol.l1div(Sequences([p])) == pytest.approx(1.5)
+    assert protocol.score(Sequences([p]), Reference(Sequences([p])))["l1div"] == pytest.approx(1.5)
+    assert l1_divergence([p]) == pytest.approx(150.0)  # the same in the positions' cm
+    assert BeatProtocol().params()["l1div_joints"] == list(BeatProtocol().available) and \
+        BeatProtocol().params()["l1div_unit"] == "m"
+
+
 def test_l1_divergence_by_hand():
     a = np.zeros((2, 1, 3))
     a[1, 0, 0] = 2.0  # mean x 1: deviations 1 + 1 over 2 frames
@@ -111,11 +147,11 @@ def test_srgr_by_hand():
     # frame 0: 1 recall x 0.5 / 0.165; frame 1: 2 recalls x 0.165 / 0.165; over 2 frames x 2 joints
     expected = (0.5 / 0.165 + 2.0) / 4
     assert srgr_rate(gen, truth, weights, threshold=0.1) == pytest.approx(expected)
-    # The protocol on the first two joints: the same sequence, plus a one-frame exact one (2 x 0.5 / 0.165 / 2),
-    # averaged weighted by frames (2 and 1).
-    protocol = BeatProtocol(joints=("Spine1", "Spine2"), srgr_threshold_cm=0.1)
+    # The protocol on the first two joints: the same sequence in cm (x 100), plus a one-frame exact one
+    # (2 x 0.5 / 0.165 / 2), averaged weighted by frames (2 and 1). Its threshold is SRGR's 0.1, in metres.
+    protocol = BeatProtocol(joints=("Spine1", "Spine2"))
     padded, real = np.zeros((2, 14, 3)), np.zeros((2, 14, 3))
-    padded[:, :2] = gen
+    padded[:, :2] = gen * 100.0
     ref = Reference(Sequences([real, real[:1]]), semantic=[weights, weights[:1]])
     second = 2 * 0.5 / 0.165 / 2
     assert protocol.srgr(Sequences([padded, real[:1]]), ref) == pytest.approx((2 * expected + second) / 3)

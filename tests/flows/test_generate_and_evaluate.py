@@ -142,10 +142,14 @@ def test_evaluate_scores_every_protocol_and_stores_its_parameters(held_out, caps
 
     from flows.evaluate import METHODS, run_evaluate
     from pipeline.evaluation.naming import method_label
+    from pipeline.evaluation.positions import POSITION_JOINTS
 
     wh, ids, _ = held_out
     audio_kind = choose_encoders(wh).audio.kind
-    names = ["ground_truth", *(method_label(m, audio_kind) for m in METHODS)]
+    profiles = {"gesture": "small", "phase": "small", "audio": "small", "text": "loaded", "fgd": "small"}
+    names = ["ground_truth", *(method_label(m, audio_kind, profiles) for m in METHODS)]
+    # the fixture trains the small profiles: the full method's row says so
+    assert names[1] == "qpgesture[small]" and names[2:] == list(METHODS[1:])
     # the 9 s held-out take as two 4.5 s queries: equal lengths, the case that gave `random` a std of 0.00
     rows = run_evaluate(wh.root, split="test", speakers=[2], max_seconds=9.0, segment_seconds=4.5)
     assert [(r.protocol.name, r.method) for r in rows] == [(p, n) for p in ("genea", "repr", "beat") for n in names]
@@ -159,17 +163,20 @@ def test_evaluate_scores_every_protocol_and_stores_its_parameters(held_out, caps
                   for k in ("jerk", "cca", "hellinger", "fgd", "beat_align", "srgr")), nan_ok=True)
         assert (s["gesture_encoder_id"], s["phase_encoder_id"], s["audio_encoder_id"], s["text_encoder_id"],
                 s["fgd_encoder_id"]) == (ids["gesture"], ids["phase"], ids["audio"], ids["text"], ids["fgd"])
-        assert s["audio_encoder_kind"] == audio_kind
+        assert s["audio_encoder_kind"] == audio_kind and json.loads(s["encoder_profiles_json"]) == profiles
         assert json.loads(s["run_json"])["segment_seconds"] == 4.5
         assert s["search_mode"] == (None if row.method == "ground_truth" else
                                     {"qpgesture": "full"}.get(row.method.split("[")[0], row.method))
     genea = json.loads(stored[("genea", "random")]["protocol_json"])
-    assert (genea["protocol"], genea["fps"], genea["hist_joints"], genea["hist_bin_width"]) == (
-        "genea", 60, ["RightHand", "LeftHand"], 1.0)
+    assert (genea["protocol"], genea["fps"], genea["hist_joints"], genea["hist_bin_width"], genea["cca_max_iter"]) == (
+        "genea", 60, list(POSITION_JOINTS), 1.0, 1500)
     assert (genea["fgd_window"], genea["fgd_stride"]) == (60, 30)  # the small FGD autoencoder's 1 s windows
     beat = json.loads(stored[("beat", "random")]["protocol_json"])
-    assert (beat["sigma_s"], beat["order"], beat["trim_s"]) == (0.3, 7, 2.0) and "fgd_window" not in beat
-    assert json.loads(stored[("repr", "random")]["protocol_json"])["derivative_fps"] == 20.0
+    assert (beat["sigma_s"], beat["order"], beat["order_fps"], beat["order_frames"], beat["trim_s"]) == (
+        0.3, 7, 30.0, 14, 2.0) and "fgd_window" not in beat
+    assert (beat["l1div_joints"], beat["l1div_unit"]) == (list(POSITION_JOINTS), "m")
+    repr_ = json.loads(stored[("repr", "random")]["protocol_json"])
+    assert (repr_["derivative_fps"], repr_["hist_joints"], repr_["cca_max_iter"]) == (20.0, ["RightHand", "LeftHand"], 500)
     # a protocol leaves the others' metrics empty
     assert stored[("genea", "random")]["l1div"] is None and stored[("beat", "random")]["jerk_mean"] is None
     # every query has its own seed: the random baseline's two equal-length queries differ
@@ -180,10 +187,17 @@ def test_evaluate_scores_every_protocol_and_stores_its_parameters(held_out, caps
     generated = [r for r in rows if r.method != "ground_truth"]
     assert all(r.value("hellinger") > 0.0 for r in generated if r.protocol.name != "beat")
     assert all(0.0 < r.value("fgd") < float("inf") for r in generated if r.protocol.name == "genea")
-    assert 0.0 <= truth["beat"].value("srgr") and truth["beat"].value("l1div") > 0.0
+    assert 0.0 <= truth["beat"].value("srgr") and 0.0 < truth["beat"].value("l1div") < 10.0  # metres
     out = capsys.readouterr().out
-    assert f"encoders: gesture {ids['gesture']} (gesture_vqvae)" in out and f"fgd {ids['fgd']} (fgd_autoencoder)" in out
+    assert f"encoders: gesture {ids['gesture']} (gesture_vqvae, small)" in out
+    assert f"fgd {ids['fgd']} (fgd_autoencoder, small)" in out
     assert "protocol genea (genea-workshop/genea_numerical_evaluations): fps 60" in out and "protocol beat (" in out
+    # every table is headed by the profiles that ran
+    caption = "encoder profiles (not the paper's encoders): gesture small, phase small, audio small ("
+    lines = out.splitlines()
+    headers = [i for i, line in enumerate(lines) if line.startswith("Name ")]
+    assert len(headers) == 3 and all(lines[i - 1].startswith(caption) for i in headers)
+    assert "L1div (m)" in out and "qpgesture[small] " in out
 
 
 def test_an_older_evaluations_table_gets_the_new_columns(held_out, tmp_path):
@@ -212,8 +226,9 @@ def test_an_older_evaluations_table_gets_the_new_columns(held_out, tmp_path):
     got = {r["evaluation_id"]: r for r in _q(old, "SELECT * FROM evaluations")}
     assert got["v1run"]["protocol"] is None and got["v1run"]["jerk_mean"] == 1.0
     assert got["v2run"]["protocol"] == "beat" and got["v2run"]["l1div"] == 12.5
+    assert got["v1run"]["encoder_profiles_json"] is None  # v3's column, added to the older table
     versions = {r["table_name"]: r["version"] for r in _q(old, "SELECT table_name, version FROM schema_versions")}
-    assert versions["evaluations"] == 2
+    assert versions["evaluations"] == 3
 
 
 def test_fast_search_equals_the_reference_on_the_demo_database(held_out):
