@@ -143,14 +143,15 @@ def test_evaluate_prints_table_3_and_writes_evaluations(searchable, capsys):
     assert main(["evaluate", "--warehouse", str(wh), "--split", "test", "--max-seconds", "8.5"]) == 0
     table = capsys.readouterr().out
     names = [line.split("|")[0].strip() for line in table.splitlines() if "|" in line]
-    # one table per protocol (genea, repr, beat); the fixture's audio units are vq-wav2vec, so `qpgesture`
-    assert names == ["Name", "Ground Truth", *METHODS] * 3
+    # one table per protocol (genea, repr, beat); the fixture's encoders are the CPU `small` profiles with
+    # vq-wav2vec units, so the full method is `qpgesture[small]`, not the paper's `qpgesture`
+    assert names == ["Name", "Ground Truth", "qpgesture[small]", *METHODS[1:]] * 3
     rows = [r for r in sql_json(wh, "SELECT evaluation_id, speaker_id, method, protocol, n_sequences, jerk_mean, "
                                     "audio_encoder_kind FROM evaluations ORDER BY method", capsys)
             if r["evaluation_id"] not in earlier]
     test_takes = [takes[t] for t in takes if SPLIT[t] == "test"]
     assert sorted((r["method"], r["protocol"]) for r in rows) == sorted(
-        (m, p) for m in ["ground_truth", *METHODS] for p in ("genea", "repr", "beat"))
+        (m, p) for m in ["ground_truth", "qpgesture[small]", *METHODS[1:]] for p in ("genea", "repr", "beat"))
     assert {r["audio_encoder_kind"] for r in rows} == {"audio_units_vqwav2vec"}
     assert {r["speaker_id"] for r in rows} == {speaker for speaker, _ in test_takes} == {2}
     assert all(r["n_sequences"] == len(test_takes) for r in rows)
