@@ -23,6 +23,7 @@ from pipeline.contract import (
 from pipeline.encoders.registry import EncoderInput
 from pipeline.search.options import RELEASED
 from pipeline.search.qpgesture import SearchOptions, SearchQuery, SearchResult, search
+from pipeline.search.released_argsort import ORDER_NAME
 from pipeline.search.ties import tie_summary
 from warehouse.models import EncoderRecord, LoadedEncoder, load_encoder
 from warehouse.search_db import (
@@ -225,6 +226,10 @@ def search_notes(result: SearchResult, mode: str, n_query_codes: int) -> list[st
                      "4 s window were not generated")
     if result.ran_as != "random":
         notes.append(tie_summary(result).line())
+    skipped = int(np.sum(result.skipped_unpositioned))
+    if skipped:
+        notes.append(f"{skipped} of {len(result.step_choice)} steps ranked a code with no usable database position "
+                     "first and took the best code that has one (the released code would emit nothing there)")
     return notes
 
 
@@ -270,6 +275,8 @@ def generate(warehouse: str | Path, request: GenerateRequest, quiet: bool = Fals
               "substitutions": {str(k): int(v) for k, v in r.substitutions.items()}, "seed": r.seed,
               "step_codes": options.step_codes, "rarity_weight": options.rarity_weight, "speaker": r.speaker,
               "released": r.released, **{name: getattr(options, name) for name in RELEASED}, "ran_as": result.ran_as}
+    if options.tie_rank == "argsort":  # the sort that orders equal values (default ids stay as they were)
+        params["argsort"] = ORDER_NAME
     audio_sha = sha256_file(r.audio)
     tg_sha = sha256_file(r.textgrid) if r.textgrid else None
     ids = enc.ids()

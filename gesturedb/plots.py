@@ -54,7 +54,7 @@ def alignment_plot(rows: dict[str, list], path: str | Path) -> Path:
     ax.set_ylabel("audio / last word (s)")
     ax.set_title("lengths per take")
     ax.legend(loc="upper left")
-    order = np.argsort(audio - motion)
+    order = np.argsort(audio - motion, kind="stable")  # equal differences keep the rows' order
     x = np.arange(len(order))
     bx.axhline(0, color="#999999", lw=1)
     bx.bar(x, (audio - motion)[order], color="#3b6ea8", label="audio - motion")

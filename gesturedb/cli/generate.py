@@ -80,7 +80,8 @@ SEARCH_SWITCHES = {
 def _add_search_switches(p) -> None:
     p.add_argument("--tie-rank", choices=["min", "average", "argsort", "stable"], default=None,
                    help="ranks of equal distances: min (default: equal distances share the smallest rank, so the "
-                        "other term decides), average, argsort (released: numpy's unstable argsort of argsort) or "
+                        "other term decides), average, argsort (released: argsort of argsort by numpy 1.19's "
+                        "unstable sort, the same on every CPU) or "
                         "stable (by code id)")
     p.add_argument("--released", action="store_true",
                    help="every released-code behaviour of QPGesture's GestureKNN.py at once (argsort ties and all "

@@ -144,6 +144,9 @@ class SearchResult:
     text_tied: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # (n_steps,)
     step_tied: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # (n_steps,)
     seed: tuple[int, int] | None = None  # first_step='random_seed': (window, unit j) drawn
+    # Steps whose selection rule ranked a code with no usable database position first (or in the top 2
+    # phase picks from): it was skipped for the best code that has one; the released code emits nothing there.
+    skipped_unpositioned: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # (n_steps,)
 
 
 def _expect(array: np.ndarray, shape: tuple[int, ...], name: str) -> None:

@@ -47,7 +47,8 @@ class SearchOptions:
     substitutions: dict[int, int] = field(default_factory=dict)  # applied to emitted codes only
     seed: int = 0  # mode='random', first_step='random_seed' and no_phase_rule='coin' draw from it
     # How equal distances rank: 'min' (equal rank, the smallest), 'average', 'argsort' (released:
-    # numpy's default-kind argsort of argsort) or 'stable' (lower code id first).
+    # argsort of argsort by numpy 1.19's default sort, pipeline.search.released_argsort) or 'stable'
+    # (lower code id first).
     tie_rank: str = "min"
     phase_index: str = "true_frame"  # 'released': the released int(u / 398 * 240) frame lookups
     step_grid: str = "global"  # 'per_window': restart the grid in every 4 s query window (released)

@@ -24,10 +24,14 @@ the released loop):
 - Ties (`tie_rank`): Levenshtein over 11 taps takes 12 values, so most audio ranks are ties. Default
   'min': equal distances share the smallest rank, so the other term decides between them ('average':
   their mean rank). The released code ranks by argsort(argsort(x)) with numpy's default (unstable)
-  sort: 'argsort'. 'stable' ranks equal values by code id (our earlier default; it favours low ids).
+  sort: 'argsort', which runs numpy 1.19's introsort as written out in pipeline.search.released_argsort
+  (the released run's numpy; numpy's own default argsort now orders equal values by whichever SIMD
+  kernel the CPU has). 'stable' ranks equal values by code id (our earlier default; it favours low ids).
   The rule applies to the pose, audio, text and rarity ranks. Equal combined scores: under 'min' /
   'average' the lower pose score (the smoother continuation), then the lower code id; under 'argsort'
-  the first in numpy's default argsort of the combined scores (released); under 'stable' the lower id.
+  the first in numpy 1.19's default argsort of the combined scores (released); under 'stable' the lower
+  id. No other sort's order of equal values reaches the output: the rest are stable (position index,
+  lexsort) or order values only (np.unique, np.sort, argmin's first index).
   Per code the best database position is the first in database order (window, then position) among
   equal distances, as the released strict `<` scan does. SearchResult.audio_tied / text_tied /
   step_tied say where a tie rule decided (pipeline.search.ties).
@@ -61,7 +65,8 @@ the released loop):
   drawn from the same generator as the seed).
 - Audio: the released code reads WavLM features by default; here it is always the units.
 - Codes without a usable database position rank last and are never chosen (the released code would
-  emit nothing for them).
+  emit nothing for them). Where the selection rule would have put one first (or in the top 2 that phase
+  picks from), the step says so: SearchResult.skipped_unpositioned, where the released code fails.
 
 Exactness: the Levenshtein distances are integers. Text similarities are screened in float32
 and every position within `_TEXT_SCREEN_TOL` of its code's best is recomputed in float64, so
@@ -286,12 +291,14 @@ class _TermTable:
 def _table(
     dist: np.ndarray, idx: np.ndarray, inverse: np.ndarray, index: _PositionIndex, n_codes: int, tie_rank: str
 ) -> _TermTable:
-    n_steps = len(inverse)
-    distance = np.full((n_steps, n_codes), np.inf)
-    position = np.full((n_steps, n_codes), -1, dtype=np.int64)
-    distance[:, index.present] = dist[inverse]
-    position[:, index.present] = index.flat[idx[inverse]]
-    return _TermTable(distance, position, rank(distance, tie_rank))
+    distance = np.full((len(dist), n_codes), np.inf)
+    position = np.full((len(dist), n_codes), -1, dtype=np.int64)
+    distance[:, index.present] = dist
+    position[:, index.present] = index.flat[idx]
+    r = rank(distance, tie_rank)  # once per distinct step row (the released sort is slow): equal rows rank alike
+    value = r.value[inverse]
+    ranks = Ranks(value, value, value) if r.low is r.value else Ranks(value, r.low[inverse], r.high[inverse])
+    return _TermTable(distance[inverse], position[inverse], ranks)
 
 
 def _row_blocks(n_rows: int, n_cols: int) -> range:
@@ -472,14 +479,19 @@ def _row_of(table: _TermTable, s: int) -> Ranks:
 
 
 def _top(
-    terms: list[Ranks], pose: Ranks, allowed: np.ndarray, tie_rank: str, k: int
-) -> tuple[np.ndarray, np.ndarray, bool]:
-    """(up to k best codes, their combined scores, whether a tie rule decided them) for pose + sum(terms)."""
+    terms: list[Ranks], pose: Ranks, allowed: np.ndarray, tie_rank: str, k: int, available: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, bool, bool]:
+    """(up to k best codes, their combined scores, whether a tie rule decided them, whether a code with no
+    usable database position would have been among them) for pose + sum(terms)."""
     total = pose
     for t in terms:
         total = _plus(total, t)
     top = best(total.value, allowed, pose.value, tie_rank, k)
-    return top, total.value, decided_by_tie(total.low, total.high, allowed, top)
+    skipped = False
+    if not available.all():  # the released code ranks every code and emits nothing for one without a position
+        unskipped = best(total.value, allowed | ~available, pose.value, tie_rank, k)
+        skipped = bool((~available[unskipped]).any())
+    return top, total.value, decided_by_tie(total.low, total.high, allowed, top), skipped
 
 
 def _candidates(
@@ -517,6 +529,7 @@ class _Step:
     picked_runner_up: bool = False
     audio_tied: bool = False
     text_tied: bool = False
+    skipped_unpositioned: bool = False  # a code without a database position ranked first (or in the top 2)
 
     @property
     def tied(self) -> bool:
@@ -552,17 +565,20 @@ class _Stepper:
         if self.plan.ran_as == "no_phase" and o.no_phase_rule == "coin":
             return self._coin(s, pose, allowed)
         k = 2 if self.plan.top2 else 1
-        out = {}
+        out, skipped = {}, False
         for name, table in (("audio", self.audio), ("text", self.text)):
             if table is not None:
-                top, score, tied = _top([_row_of(table, s)], pose, allowed, o.tie_rank, k)
+                top, score, tied, passed = _top([_row_of(table, s)], pose, allowed, o.tie_rank, k, self.available)
                 out[name] = (_candidates(table, name, s, top, score, self.n_pos, o.phase_index), tied)
+                skipped |= passed
         if self.plan.top2:
-            return self._pick_of_two(self.plan.top2, *out[self.plan.top2], state)
+            step = self._pick_of_two(self.plan.top2, *out[self.plan.top2], state)
+            step.skipped_unpositioned = skipped
+            return step
         a, a_tied = out.get("audio", ([None], False))
         t, t_tied = out.get("text", ([None], False))
         chosen, label = self._pick(a[0], t[0], state)
-        return _Step(chosen, label, a[0], t[0], audio_tied=a_tied, text_tied=t_tied)
+        return _Step(chosen, label, a[0], t[0], audio_tied=a_tied, text_tied=t_tied, skipped_unpositioned=skipped)
 
     def _pick(self, a: _Candidate | None, t: _Candidate | None, state: _StepState) -> tuple[_Candidate, str]:
         if t is None:
@@ -591,11 +607,12 @@ class _Stepper:
     def _coin(self, s: int, pose: Ranks, allowed: np.ndarray) -> _Step:
         """Released no-phase step: the best code by pose + audio + text, a coin picks its audio or text position."""
         o = self.options
-        top, score, tied = _top([_row_of(self.audio, s), _row_of(self.text, s)], pose, allowed, o.tie_rank, 1)
+        top, score, tied, skipped = _top([_row_of(self.audio, s), _row_of(self.text, s)], pose, allowed,
+                                         o.tie_rank, 1, self.available)
         a = _candidates(self.audio, "audio", s, top, score, self.n_pos, o.phase_index)[0]
         t = _candidates(self.text, "text", s, top, score, self.n_pos, o.phase_index)[0]
         chosen = a if self.rs.rand() > 0.5 else t
-        return _Step(chosen, chosen.modality, a, t, audio_tied=tied, text_tied=tied)
+        return _Step(chosen, chosen.modality, a, t, audio_tied=tied, text_tied=tied, skipped_unpositioned=skipped)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -677,6 +694,7 @@ class _Output:
             runner_up=pairs(lambda x: x.runner_up), picked_runner_up=flags(lambda x: x.picked_runner_up),
             audio_tied=flags(lambda x: x.audio_tied), text_tied=flags(lambda x: x.text_tied),
             step_tied=flags(lambda x: x.tied), seed=None if seed is None else (seed.window, seed.unit),
+            skipped_unpositioned=flags(lambda x: x.skipped_unpositioned),
         )
 
 

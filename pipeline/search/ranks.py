@@ -3,13 +3,18 @@
 QPGesture adds ranks, not distances, so the rule that ranks equal distances decides many steps: Levenshtein
 over 11 taps takes only 12 values, so among 512 codes most audio ranks are shared. 'min' and 'average'
 give equal distances equal ranks, so the other term decides between them; 'argsort' is the released
-argsort(argsort(x)) with numpy's default (unstable) sort; 'stable' ranks equal values by code id.
+argsort(argsort(x)) with numpy 1.19's default (unstable) sort, the version of the released run
+(pipeline.search.released_argsort: numpy's own default argsort now depends on the CPU); 'stable' ranks
+equal values by code id. Every other sort here is stable or orders values only (np.sort, searchsorted,
+argmin: the first index), so no tie order but the released one's reaches the output.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from pipeline.search.released_argsort import released_argsort, released_first
 
 
 @dataclass
@@ -43,8 +48,8 @@ def rank(x: np.ndarray, rule: str) -> Ranks:
     if rule == "average":
         mid = (low + high) / 2
         return Ranks(mid, mid, mid)
-    # 'argsort': the released ranks, the permutation an unstable sort happens to give equal values
-    order = np.argsort(x, axis=-1, kind="stable" if rule == "stable" else None)
+    # 'argsort': the released ranks, the order numpy 1.19's introsort gives equal values; 'stable': by index
+    order = released_argsort(x) if rule == "argsort" else np.argsort(x, axis=-1, kind="stable")
     return Ranks(_inverse(order), low, high)
 
 
@@ -77,14 +82,13 @@ def _bounds(x: np.ndarray, need_high: bool = True) -> tuple[np.ndarray, np.ndarr
 def best(score: np.ndarray, allowed: np.ndarray, pose: np.ndarray, rule: str, k: int = 1) -> np.ndarray:
     """Up to k allowed codes with the lowest `score`, in order; how equal scores are ordered depends on `rule`.
 
-    'argsort': the released order, numpy's default argsort of the whole score array (codes not allowed
-    are skipped afterwards, so the order of the others is the one the released code sees). 'stable':
+    'argsort': the released order, numpy 1.19's default argsort of the whole score array (codes not
+    allowed are skipped afterwards, so the order of the others is the one the released code sees). 'stable':
     lower code id first. 'min' / 'average': the lower pose score (the smoother continuation), then the
     lower code id.
     """
     if rule == "argsort":
-        order = np.argsort(score)
-        return order[allowed[order]][:k]
+        return released_first(score, allowed, k)
     masked = np.where(allowed, score, np.inf)
     if k == 1:
         first = int(np.argmin(masked))

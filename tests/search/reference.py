@@ -1,6 +1,7 @@
 """Slow, obviously correct reference of pipeline.search.qpgesture: plain Python loops, its own DP and ranks.
 
-It shares only the dataclasses with pipeline/search/. Every step scans every database position;
+It shares only the dataclasses with pipeline/search/, and for the 'argsort' rule numpy 1.19's argsort
+(pipeline.search.released_argsort), which that rule is defined by. Every step scans every database position;
 nothing is precomputed across steps. Use it on small databases (or a few steps). It implements our
 definition with every SearchOptions switch; tests/search/released_gestureknn.py is the released code.
 """
@@ -17,6 +18,7 @@ from pipeline.search.qpgesture import (
     SearchQuery,
     SearchResult,
 )
+from pipeline.search.released_argsort import released_argsort
 
 WINDOW_CODES = 30
 WINDOW_UNITS = 398
@@ -77,8 +79,11 @@ def ranks_by_rule(values: list[float], rule: str) -> tuple[list[float], list[flo
         return mid, mid, mid
     if rule == "stable":
         return ranks(values), low, high
-    if rule == "argsort":  # the released definition is this numpy expression
-        return np.asarray(values, dtype=np.float64).argsort().argsort().tolist(), low, high
+    if rule == "argsort":  # the released definition: argsort().argsort() under numpy 1.19's default sort
+        out = [0] * len(values)
+        for r, i in enumerate(released_argsort(values).tolist()):
+            out[i] = r
+        return out, low, high
     raise ValueError(rule)
 
 
@@ -134,9 +139,9 @@ def _best_per_code(db, usable, n_pos, distance_of):
 
 
 def _order(allowed, score, pose, rule):
-    """Allowed codes best first: by score, then (min/average) pose score, then code id; argsort: numpy's order."""
+    """Allowed codes best first: by score, then (min/average) pose score, then code id; argsort: numpy 1.19's."""
     if rule == "argsort":
-        return [c for c in np.argsort(np.asarray(score, dtype=np.float64)).tolist() if c in allowed]
+        return [c for c in released_argsort(score).tolist() if c in allowed]
     if rule == "stable":
         return sorted(allowed, key=lambda c: (score[c], c))
     return sorted(allowed, key=lambda c: (score[c], pose[c], c))

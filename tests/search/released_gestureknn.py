@@ -7,7 +7,9 @@ data_processing.load_db_codebook for the 11-tap wavvq features), on our Matching
 SearchQuery. Plain loops and the released arithmetic: floats accumulated in steps of 398 / 30,
 int() truncation, argsort().argsort() with numpy's default sort, strict `<` scans, sklearn's paired
 cosine distances, Levenshtein distances of tap-symbol strings. It shares nothing with
-pipeline/search/ but the input dataclasses.
+pipeline/search/ but the input dataclasses and numpy 1.19's argsort
+(pipeline.search.released_argsort): the released run's numpy was 1.19.5, and today's numpy orders
+equal values differently on different CPUs, so `argsort` below stands for the released np.argsort.
 
 What the port does not reproduce, because the released code cannot run there, raises
 ReleasedCodeFails: a seed draw whose phase slice is shorter than the 5 frames the junction reads,
@@ -25,6 +27,7 @@ from rapidfuzz.distance import Levenshtein  # the engine of python-Levenshtein, 
 from sklearn.metrics.pairwise import paired_distances
 
 from pipeline.search.qpgesture import MatchingDatabase, SearchQuery
+from pipeline.search.released_argsort import released_argsort
 
 # constant.py
 STEP_SZ = 4
@@ -35,8 +38,15 @@ NUM_AUDIO_FEAT_FRAMES = 6
 N_UNITS = 398
 
 
+def argsort(values) -> np.ndarray:
+    """np.argsort(np.array(values)) under the released run's numpy 1.19 (all its arrays here are float64)."""
+    return released_argsort(np.asarray(values, dtype=np.float64))
+
+
 class ReleasedCodeFails(RuntimeError):
-    """The released code would crash (or emit nothing) on this input."""
+    """The released code would crash (or emit nothing) on this input; `partial` holds what it emitted before."""
+
+    partial: ReleasedOutput | None = None
 
 
 def wavvq_features(units: np.ndarray) -> list[list[int]]:
@@ -184,26 +194,26 @@ class ReleasedCodeKNN:
                     pos_dist_cands.append(1e10000)  # inf: the previous code ranks last
                     continue
                 pos_dist_cands.append(np.linalg.norm(self.c2s[result[-1]] - self.c2s[code]))
-            pos_score = np.array(pos_dist_cands).argsort().argsort()
-            freq_score = np.array(self.freq_dist_cands).argsort().argsort()
+            pos_score = argsort(argsort(pos_dist_cands))
+            freq_score = argsort(argsort(self.freq_dist_cands))
             pos_score = pos_score + freq_score * 0.05
 
             if use_txt:
                 clip_context_ = clip_context[int(i / 398 * 30)]
                 txt_dist_cands, txt_index_cands, aux_ = self.search_text_cands(clip_context_)
-                txt_score = np.array(txt_dist_cands).argsort().argsort()
+                txt_score = argsort(argsort(txt_dist_cands))
                 combined_score_ = pos_score + txt_score
-                combined_sorted_idx_ = np.argsort(combined_score_).tolist()
+                combined_sorted_idx_ = argsort(combined_score_).tolist()
             if use_aud:
                 clip_wavvq = clip_test[int(i)]
                 aud_dist_cands, aud_index_cands, aux = self.search_audio_cands(clip_wavvq)
-                aud_score = np.array(aud_dist_cands).argsort().argsort()
+                aud_score = argsort(argsort(aud_dist_cands))
                 combined_score = pos_score + aud_score
-                combined_sorted_idx = np.argsort(combined_score).tolist()
+                combined_sorted_idx = argsort(combined_score).tolist()
 
             if not use_phase and use_txt and use_aud:
                 combined_score = pos_score + aud_score + txt_score
-                combined_sorted_idx = np.argsort(combined_score).tolist()
+                combined_sorted_idx = argsort(combined_score).tolist()
                 if self.rs.rand() > 0.5:
                     emit(aud_index_cands, combined_sorted_idx[0], aux, "audio")
                 else:
@@ -249,14 +259,18 @@ def released_search(db: MatchingDatabase, query: SearchQuery, seed: int = 123456
     knn = ReleasedCodeKNN(db, seed)
     out = ReleasedOutput()
     motion_output, phase_output = [], []
-    for i in range(query.n_codes // NUM_FRAMES_CODE):  # the released test data holds whole windows only
-        clip_context = query.text[i * NUM_FRAMES_CODE:(i + 1) * NUM_FRAMES_CODE] if use_txt else None
-        pred_motion, pred_phase = knn.search_code_knn(
-            wavvq_features(query.audio_units[i]), clip_context,
-            seed_code=motion_output[-1][-1] if i > 0 else None,
-            seed_phase=phase_output[-1][-1] if i > 0 and use_phase else None,
-            use_aud=use_aud, use_txt=use_txt, use_phase=use_phase, out=out)
-        motion_output.append(pred_motion)
-        phase_output.append(pred_phase)
-        out.codes.extend(pred_motion)
+    try:
+        for i in range(query.n_codes // NUM_FRAMES_CODE):  # the released test data holds whole windows only
+            clip_context = query.text[i * NUM_FRAMES_CODE:(i + 1) * NUM_FRAMES_CODE] if use_txt else None
+            pred_motion, pred_phase = knn.search_code_knn(
+                wavvq_features(query.audio_units[i]), clip_context,
+                seed_code=motion_output[-1][-1] if i > 0 else None,
+                seed_phase=phase_output[-1][-1] if i > 0 and use_phase else None,
+                use_aud=use_aud, use_txt=use_txt, use_phase=use_phase, out=out)
+            motion_output.append(pred_motion)
+            phase_output.append(pred_phase)
+            out.codes.extend(pred_motion)
+    except ReleasedCodeFails as failure:
+        failure.partial = out  # the steps emitted before the one the released code fails at
+        raise
     return out

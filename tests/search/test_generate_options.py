@@ -60,3 +60,14 @@ def test_notes_say_what_ran_the_dropped_tail_and_the_ties(loaded):
     notes = search_notes(dropped, "full", query.n_codes)
     assert len(dropped.codes) == 60 and any("7 codes after the last whole 4 s window" in n for n in notes)
     assert notes[-1].startswith("ties (argsort ranks)")
+
+
+def test_notes_say_where_the_released_code_would_emit_nothing():
+    from pipeline.search.options import SearchOptions
+    from tests.search.test_released import missing_codes
+
+    db, query = missing_codes(2, n_codes=8, n_missing=4)
+    result = search(db, query, SearchOptions.released(seed=1, mode="audio_only"))
+    skipped = int(result.skipped_unpositioned.sum())
+    assert skipped and f"{skipped} of 16 steps ranked a code with no usable database position first" in \
+        search_notes(result, "audio_only", query.n_codes)[-1]

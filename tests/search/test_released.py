@@ -64,6 +64,25 @@ def few_codes(seed: int) -> tuple[MatchingDatabase, SearchQuery]:
     return db, synthetic_query(8.2, seed=seed + 1, text_dim=TEXT_DIM)
 
 
+def float_signatures(seed: int) -> tuple[MatchingDatabase, SearchQuery]:
+    """40 codes with standard-normal float32 signatures (L2 rounds differently in float32 and float64)."""
+    rng = np.random.default_rng(seed)
+    base = synthetic_database(10, n_codes=40, seed=seed, text_dim=TEXT_DIM, signature_dim=6)
+    return _all_codes_searchable(base, rng, 40), synthetic_query(8.5, seed=seed + 1, text_dim=TEXT_DIM)
+
+
+def missing_codes(seed: int, n_codes: int, n_missing: int) -> tuple[MatchingDatabase, SearchQuery]:
+    """n_missing of n_codes codes have no searchable position (some only at positions 26 .. 29)."""
+    rng = np.random.default_rng(seed)
+    base = synthetic_database(6, n_codes=n_codes, seed=seed, text_dim=TEXT_DIM, signature_dim=6)
+    present = np.setdiff1d(np.arange(n_codes), rng.choice(n_codes, n_missing, replace=False))
+    codes = present[rng.integers(0, len(present), size=base.codes.shape)]
+    codes[:, 26:] = rng.integers(0, n_codes, size=(base.n_windows, 4))  # positions no search reads
+    db = dataclasses.replace(base, codes=codes.astype(np.int16),
+                             code_frequency=np.bincount(codes.ravel(), minlength=n_codes) / codes.size)
+    return db, synthetic_query(8.2, seed=seed + 1, text_dim=TEXT_DIM)
+
+
 def valid_seed(n_windows: int, start: int) -> int:
     """The first seed from `start` whose released draw has 5 phase frames (the released code fails otherwise)."""
     seed = start
@@ -112,6 +131,37 @@ def test_the_previous_code_ranked_last_can_win_again_as_released(mode):
     result = search(db, query, SearchOptions.released(seed=seed, mode=mode))
     q = result.step_query_position[1:]
     assert (result.codes[q] == result.codes[q - 1]).any()  # ours ('excluded') never repeats across steps
+
+
+@pytest.mark.parametrize("mode", ["full", "audio_only"])
+def test_float_signatures_match_the_released_loop(mode):
+    for seed in (0, 1):
+        db, query = float_signatures(seed)
+        assert_matches_released(db, query, mode, valid_seed(db.n_windows, 1))
+
+
+@pytest.mark.parametrize("mode", ["full", "audio_only", "no_phase"])
+def test_codes_without_a_position_that_are_never_first_match_the_released_loop(mode):
+    db, query = missing_codes(0, n_codes=10, n_missing=3)
+    seed = valid_seed(db.n_windows, 1)
+    assert_matches_released(db, query, mode, seed)
+    assert not search(db, query, SearchOptions.released(seed=seed, mode=mode)).skipped_unpositioned.any()
+
+
+@pytest.mark.parametrize(("seed", "mode", "fails_at"), [(2, "full", 7), (2, "audio_only", 3), (1, "audio_only", 0)])
+def test_where_the_released_code_fails_on_a_code_without_a_position_ours_says_so(seed, mode, fails_at):
+    db, query = missing_codes(seed, n_codes=8, n_missing=4)
+    s = valid_seed(db.n_windows, 1)
+    use_aud, use_txt, use_phase = FLAGS[mode]
+    with pytest.raises(ReleasedCodeFails, match="no database position") as failure:
+        released_search(db, query, s, use_aud=use_aud, use_txt=use_txt, use_phase=use_phase)
+    got = search(db, query, SearchOptions.released(seed=s, mode=mode))
+    partial = failure.value.partial
+    assert len(partial.steps) == fails_at == int(np.flatnonzero(got.skipped_unpositioned)[0])
+    q = got.step_query_position[:fails_at]
+    assert list(zip(got.window[q].tolist(), got.position[q].tolist(), got.step_choice[:fails_at].tolist())) \
+        == partial.steps  # the same search up to the step the released code cannot emit
+    assert len(got.codes) == 60  # ours goes on with the best code that has a position
 
 
 def test_without_text_matches_the_released_loop_without_text():

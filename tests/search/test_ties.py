@@ -13,6 +13,7 @@ from pipeline.search.data import SearchResult
 from pipeline.search.options import SearchOptions
 from pipeline.search.qpgesture import search
 from pipeline.search.ranks import best, rank
+from pipeline.search.released_argsort import released_argsort
 from pipeline.search.ties import TieSummary, decided_by_tie, tie_summary
 
 X = np.array([2.0, 1.0, 2.0, 1.0, np.inf, 0.5, np.inf])
@@ -40,9 +41,13 @@ def test_rank_spans_and_rows(rule):
 
 
 def test_argsort_is_the_released_expression():
+    # x.argsort().argsort() as numpy 1.19 (the released run's numpy) computes it
     rng = np.random.default_rng(0)
     x = rng.integers(0, 12, size=512).astype(float)  # Levenshtein-like: 12 values over 512 codes
-    np.testing.assert_array_equal(rank(x, "argsort").value, x.argsort().argsort())
+    np.testing.assert_array_equal(rank(x, "argsort").value, released_argsort(released_argsort(x)))
+    rows = rng.integers(0, 12, size=(3, 512)).astype(float)
+    for row, ranked in zip(rows, rank(rows, "argsort").value):
+        np.testing.assert_array_equal(ranked, released_argsort(released_argsort(row)))
 
 
 def test_equal_scores_go_to_the_smoother_code_then_the_lower_id():
@@ -52,10 +57,10 @@ def test_equal_scores_go_to_the_smoother_code_then_the_lower_id():
     assert best(score, allowed, pose, "min", 1).tolist() == [2]
     assert best(score, allowed, pose, "min", 2).tolist() == [2, 4]
     assert best(score, allowed, pose, "stable", 2).tolist() == [1, 2]
-    assert best(score, allowed, pose, "argsort", 5).tolist() == np.argsort(score).tolist()
+    assert best(score, allowed, pose, "argsort", 5).tolist() == released_argsort(score).tolist() == [1, 2, 4, 0, 3]
     allowed[2] = False
     assert best(score, allowed, pose, "min", 1).tolist() == [4]
-    assert best(score, allowed, pose, "argsort", 5).tolist() == [c for c in np.argsort(score) if c != 2]
+    assert best(score, allowed, pose, "argsort", 5).tolist() == [1, 4, 0, 3]
 
 
 def test_decided_by_tie():
