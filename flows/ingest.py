@@ -27,6 +27,7 @@ from flows.runners import current_run_id, describe_task_runner, parse_runner, ta
 from pipeline.contract import PIPELINE_VERSION
 from pipeline.datasets import detect_recipe
 from pipeline.datasets import recipe as dataset_recipe
+from pipeline.datasets.recipe import keep_take_types
 from pipeline.datasets.take import IngestOptions, commit_id_for
 from pipeline.errors import InputError
 from pipeline.formats.sources import TakeSource, source_hashes
@@ -205,9 +206,11 @@ def _collect(futures: list, chunks: list[list[TakeSource]], wh: Warehouse, quiet
 def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split_rule: str | None = None,
            rotation_convention: str = "physical", retry_failed: bool = False,
            maintain_keep_days: float | None = None, quiet: bool = False, dataset: str | None = "beat",
-           overlap: str = "trim", smplx_model: str | None = None, commit_takes: int = 32) -> IngestSummary:
+           overlap: str = "trim", smplx_model: str | None = None, commit_takes: int = 32,
+           take_types: list[int] | None = None) -> IngestSummary:
     """Ingest every take of a dataset folder (`dataset`: its recipe; None: the one its layout shows) into the
-    warehouse, skipping unchanged takes.
+    warehouse, skipping unchanged takes. `take_types` keeps only takes of those types (BEAT names' <type>
+    digit: [0] is English speech, QPGesture's "state 0"), as `speakers` keeps only those speakers' takes.
 
     A run that changed something ends by compacting what it wrote, and with `maintain_keep_days` also
     expires older snapshots (`gesturedb maintain`), as a scheduled deployment does."""
@@ -217,11 +220,15 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
     options = ingest_options(rec, split_rule, rotation_convention, overlap, smplx_model)
     wh = Warehouse(warehouse).for_run(current_run_id())
     summary = IngestSummary(str(wh.root))
-    found = rec.prepare(Path(source), set(speakers) if speakers else None)
+    every = rec.prepare(Path(source), set(speakers) if speakers else None)
+    found = keep_take_types(rec, every, take_types)
     sources, summary.files_skipped = found.takes, len(found.skipped)
     if not quiet:
         for note in found.notes:
             print(f"ingest: {note}", file=sys.stderr, flush=True)
+        if len(found.takes) < len(every.takes):
+            print(f"ingest: --take-types {','.join(map(str, take_types or []))} leaves out "
+                  f"{len(every.takes) - len(found.takes)} take(s) of other types", file=sys.stderr, flush=True)
         if found.skipped:
             print(skipped_files_line(Path(source), found.skipped), file=sys.stderr, flush=True)
     build_catalog(wh)  # creates the lake on the first run; nothing (no snapshot) once it is current
@@ -252,6 +259,7 @@ def ingest(source: str, warehouse: str, speakers: list[int] | None = None, split
     record_run(wh, "ingest", started, {"source": source, "dataset": rec.name, "speakers": speakers,
                                        "split_rule": options.split_rule, "rotation_convention": rotation_convention,
                                        "overlap": overlap, "smplx_model": smplx_model, "retry_failed": retry_failed,
+                                       "take_types": take_types,
                                        "maintain_keep_days": maintain_keep_days},
                describe_task_runner(), summary.line)
     if not quiet:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from dataclasses import replace
 from datetime import datetime, timezone
 
 from prefect import flow, task
@@ -27,12 +28,18 @@ def _say(quiet: bool, msg: str) -> None:
 
 @task(name="train-encoder", task_run_name="train-{name}", cache_policy=NO_CACHE)
 def train_encoder(wh: Warehouse, name: str, request: TrainRequest, split: str, speakers: list[int] | None,
-                  snapshot: int, quiet: bool) -> str:
-    """Train (or register) the kind a `--kind` group or kind name picks; store checkpoint, row, outputs."""
+                  snapshot: int, quiet: bool, released: bool = False) -> str:
+    """Train (or register) the kind a `--kind` group or kind name picks; store checkpoint, row, outputs.
+
+    `released`: the kind's released training fields (its `released` options at the request's profile and
+    steps) under the request's own options; a paper-profile row made so is stored with profile `released`."""
     import torch
 
     torch.set_num_threads(max(1, os.cpu_count() or 1))  # one model at a time: each uses every core
     kind = kind_for_training(name, request)
+    preset = (kind.released(request.profile, request.steps)
+              if released and kind.released is not None and kind.needs_training_data(request) else {})
+    request = replace(request, options={**preset, **request.options})
     data = training_set(wh, kind.trains_on, split, speakers, snapshot) if kind.needs_training_data(request) else None
     t0 = time.perf_counter()
     fitted = kind.fit(data, request)
@@ -41,8 +48,9 @@ def train_encoder(wh: Warehouse, name: str, request: TrainRequest, split: str, s
         raise ValueError(f"encoder kind {kind.name} has no config option {', '.join(ignored)}")
     seconds = time.perf_counter() - t0
     encoder_id = encoder_id_for(kind.name, *fitted.identity)
+    profile = fitted.profile or ("released" if preset and request.profile == "paper" else request.profile)
     record = EncoderRecord(
-        encoder_id, kind.name, fitted.profile or request.profile, fitted.config, n_codes=fitted.n_codes,
+        encoder_id, kind.name, profile, fitted.config, n_codes=fitted.n_codes,
         model_id=fitted.model_id, weights_sha256=fitted.weights_sha256, checkpoint=fitted.checkpoint,
         train_fingerprint=data.fingerprint if data else None, train_speakers=data.speakers if data else [],
         train_split=split if data else None, train_takes=data.n_takes if data else 0,
@@ -59,14 +67,15 @@ def train_encoder(wh: Warehouse, name: str, request: TrainRequest, split: str, s
 def train(warehouse: str, kinds: list[str] | None = None, profile: str = "small", split: str = "train",
           speakers: list[int] | None = None, steps: int | None = None, seed: int = 0,
           checkpoints: dict[str, str] | None = None, trust_checkpoint: bool = False,
-          snapshot: int | None = None, options: dict[str, str] | None = None,
+          snapshot: int | None = None, options: dict[str, str] | None = None, released: bool = False,
           quiet: bool = False) -> dict[str, str]:
     """Train or register encoders on one split; returns each name (group or kind) -> encoder_id.
 
     `kinds` are groups (gesture, phase, audio, text) or kind names; `checkpoints` maps one of them to a
-    pretrained file to register instead of training (e.g. {"audio": "vq-wav2vec.pt"}). `snapshot` trains on
-    the lake as it was then (default: now); the encoders row records the snapshot either way. `options` set
-    fields of the kind's config (one kind at a time).
+    pretrained file (or, for text, a sentence-transformers folder) to register instead of training (e.g.
+    {"audio": "vq-wav2vec.pt"}). `snapshot` trains on the lake as it was then (default: now); the encoders
+    row records the snapshot either way. `options` set fields of the kind's config (one kind at a time);
+    `released` sets every kind's released training fields first (QPGesture's released recipe).
     """
     names = check_kind_names(kinds)
     options = dict(options or {})
@@ -92,10 +101,10 @@ def train(warehouse: str, kinds: list[str] | None = None, profile: str = "small"
     for name in names:  # one model at a time: each already uses every core
         request = TrainRequest(profile=profile, seed=seed, steps=steps, checkpoint=checkpoints.get(name),
                                trust_checkpoint=trust_checkpoint, options=options)
-        out[name] = train_encoder(wh, name, request, split, speakers, snapshot, quiet)
+        out[name] = train_encoder(wh, name, request, split, speakers, snapshot, quiet, released)
     record_run(wh, "train", started, {"kinds": kinds, "profile": profile, "split": split, "speakers": speakers,
                                       "steps": steps, "seed": seed, "checkpoints": checkpoints, "snapshot": snapshot,
-                                      "options": options},
+                                      "options": options, "released": released},
                "threads:1", " ".join(f"{k}={v}" for k, v in out.items()))
     return out
 

@@ -116,7 +116,9 @@ def training_set(wh: Warehouse, trains_on: str, split: str = "train", speakers: 
     if trains_on == "poses":
         data = training_poses(wh, split, speakers, snapshot)
         skeleton = speaker_skeleton(wh, data.speakers[0]) if data.speakers else None
-        return TrainingSet(data.segments, data.fingerprint, data.speakers, split, len(data.takes), skeleton)
+        return TrainingSet(data.segments, data.fingerprint, data.speakers, split, len(data.takes), skeleton,
+                           rotation_convention=take_convention(wh, [t.take_id for t in data.takes], snapshot),
+                           all_clips=lambda: all_poses(wh, snapshot))
     segs = split_segments(wh, split, speakers, snapshot)
     if not segs:
         raise ValueError(f"no takes in split {split!r} in {wh.root}")
@@ -127,6 +129,25 @@ def training_set(wh: Warehouse, trains_on: str, split: str = "train", speakers: 
             audios[take.take_id] = take_audio(wh, take.take_id, snapshot)
         clips.append(audios[take.take_id][frame_to_sample(f0): frame_to_sample(f1)])
     return TrainingSet(clips, fingerprint(segs, split), sorted({t.speaker_id for t, _, _ in segs}), split, len(audios))
+
+
+def all_poses(wh: Warehouse, snapshot: int | None = None) -> list[np.ndarray]:
+    """Every committed take's whole poses (all speakers, every split and none), in take id order: what an
+    all-takes normaliser (normalizer_scope="all", the released data_mean/data_std) is fitted on."""
+    ids = [t.take_id for t in list_takes(wh, snapshot=snapshot)]
+    poses = load_poses(wh, ids, snapshot)
+    return [poses[i] for i in ids if i in poses]
+
+
+def take_convention(wh: Warehouse, take_ids: list[str], snapshot: int | None = None) -> str:
+    """The rotation convention the takes' matrices were made with; ValueError when they mix conventions."""
+    rows = wh.connection().execute(
+        f"SELECT DISTINCT coalesce(rotation_convention, 'physical') FROM {at('takes', snapshot)} "
+        "WHERE list_contains(?, take_id)", [list(take_ids)]).fetchall()
+    found = sorted(r[0] for r in rows)
+    if len(found) > 1:
+        raise ValueError(f"the training takes mix rotation conventions ({', '.join(found)}): re-ingest them with one")
+    return found[0] if found else "physical"
 
 
 def encoder_input(wh: Warehouse, reads: str, take: TakeInfo) -> EncoderInput:

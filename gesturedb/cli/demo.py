@@ -25,6 +25,14 @@ def add_parser(subparsers, command: str | None = None) -> None:
     p.add_argument("--seconds", type=float, help=f"a shorter demo: cut each take to this many seconds "
                                                  f"(at least {MIN_SECONDS:g})")
     p.add_argument("--steps", type=int, help="a quicker demo: override the small profile's training steps")
+    p.add_argument("--released", action="store_true",
+                   help="QPGesture's released recipe at small sizes: the takes named for its file-name split rule, "
+                        "ingest --recipe qpgesture, train --released at the small profiles (schedules scaled to "
+                        "their steps), generate --released; then one line per released piece it could not match "
+                        "on CPU")
+    p.add_argument("--text-model", type=Path, metavar="FOLDER",
+                   help="with --released: a local sentence-transformers folder (paraphrase-MiniLM-L6-v2, the "
+                        "released text model) for the text encoder")
     p.set_defaults(run=run)
 
 
@@ -35,6 +43,12 @@ def check(args: argparse.Namespace) -> None:
         raise ValueError(f"--takes must be {MIN_TAKES} to {MAX_TAKES}, not {args.takes}")
     at_least("--seconds", args.seconds, MIN_SECONDS)
     at_least("--steps", args.steps, 1)
+    if args.text_model is not None:
+        if not args.released:
+            raise ValueError("--text-model is for --released (plain `gesturedb train --text-model` otherwise)")
+        from pipeline.encoders.text_minilm import check_model_folder
+
+        check_model_folder(args.text_model)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,9 +57,12 @@ def run(args: argparse.Namespace) -> int:
     from flows.demo import run_demo
 
     result = run_demo(args.warehouse, args.corpus, workers=args.workers, runner=args.runner, quiet=args.quiet,
-                      train=not args.ingest_only, steps=args.steps, takes=args.takes, seconds=args.seconds)
+                      train=not args.ingest_only, steps=args.steps, takes=args.takes, seconds=args.seconds,
+                      released=args.released, text_model=args.text_model)
     if not args.quiet:
         _print_summary(args.warehouse, result)
+    for line in result.unmatched:  # what of the released recipe a CPU demo could not match, even with --quiet
+        print(f"released, not matched on CPU: {line}")
     failed = result.ingest.count("failed") + (result.encode.count("failed") if result.encode else 0)
     return 1 if failed else 0
 

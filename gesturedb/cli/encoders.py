@@ -31,8 +31,20 @@ def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train (or register) the encoders on the warehouse", description=TRAIN_DESCRIPTION)
     add_warehouse_option(p)
     add_kind_option(p, "encoder to train; repeat for several (default: all five)")
-    p.add_argument("--profile", choices=["small", "paper"], default="small",
-                   help="small: CPU-sized models for the demo and tests (default); paper: QPGesture's sizes")
+    p.add_argument("--profile", choices=["small", "paper"], default=None,
+                   help="small: CPU-sized models for the demo and tests (default); paper: QPGesture's sizes "
+                        "(the default with --released)")
+    p.add_argument("--released", action="store_true",
+                   help="QPGesture's released training recipe: the paper profiles with the released normaliser "
+                        "(mean/std of every take), schedules (VQ-VAE 500 epochs, lr x0.1 after 100 and 200; PAE "
+                        "warm restarts after 10, 20, 40 epochs, stopped at 70), mirror augmentation, PAE time "
+                        "axis and 300x loss, the VQ-VAE's EMA rules, fairseq's vq-wav2vec command; rows of the "
+                        "paper profile get profile `released`. With --profile small the schedules are scaled "
+                        "to the small step counts. --option still overrides single fields")
+    p.add_argument("--text-model", type=Path, metavar="FOLDER",
+                   help="register this local sentence-transformers model folder (e.g. a downloaded "
+                        "paraphrase-MiniLM-L6-v2, the released text model) as the text encoder instead of the "
+                        "bundled all-MiniLM-L6-v2")
     p.add_argument("--split", default="train", help="split to train on (default: train)")
     p.add_argument("--speakers", type=speakers, help="only these speaker ids")
     p.add_argument("--steps", type=int, help="override the profile's training steps")
@@ -75,19 +87,24 @@ def add_parser(subparsers, command: str | None = None) -> None:
 
 
 def _checkpoints(args: argparse.Namespace) -> dict[str, str] | None:
-    """--vqwav2vec FILE for each asked-for group or kind that registers checkpoint files (audio, by default)."""
-    if not args.vqwav2vec:
-        return None
-    from pipeline.encoders.registry import encoder_kinds
+    """--vqwav2vec FILE for each asked-for group or kind that registers checkpoint files of audio (audio, by
+    default), --text-model FOLDER for those of words (text)."""
+    out: dict[str, str] = {}
+    for option, path, reads, what in (("--vqwav2vec", args.vqwav2vec, "audio", "audio units"),
+                                      ("--text-model", getattr(args, "text_model", None), "words", "the text encoder")):
+        if not path:
+            continue
+        from pipeline.encoders.registry import encoder_kinds
 
-    takers = [k for k in encoder_kinds() if k.takes_checkpoint]
-    groups = list(dict.fromkeys(k.group for k in takers))
-    names = args.kind or groups
-    targets = [n for n in names if n in groups or n in {k.name for k in takers}]
-    if not targets:
-        raise ValueError(f"--vqwav2vec registers audio units, but --kind asks for {', '.join(names)}: "
-                         f"add --kind {' or '.join(groups)}")
-    return {n: str(args.vqwav2vec) for n in targets}
+        takers = [k for k in encoder_kinds() if k.takes_checkpoint and k.reads == reads]
+        groups = list(dict.fromkeys(k.group for k in takers))
+        names = args.kind or groups
+        targets = [n for n in names if n in groups or n in {k.name for k in takers}]
+        if not targets:
+            raise ValueError(f"{option} registers {what}, but --kind asks for {', '.join(names)}: "
+                             f"add --kind {' or '.join(groups)}")
+        out.update({n: str(path) for n in targets})
+    return out or None
 
 
 def check_train(args: argparse.Namespace) -> None:
@@ -100,6 +117,10 @@ def check_train(args: argparse.Namespace) -> None:
     if config_options(args.option) and len(names) != 1:
         raise ValueError("--option sets a field of one kind's config: name that kind with one --kind")
     existing_file("--vqwav2vec", args.vqwav2vec)
+    if args.text_model is not None:
+        from pipeline.encoders.text_minilm import check_model_folder
+
+        check_model_folder(args.text_model)  # one line when the folder is not a sentence-transformers model
     wh = existing_warehouse(args.warehouse)
     if args.snapshot is not None:
         from warehouse.lake import check_snapshot
@@ -131,10 +152,11 @@ def run_train(args: argparse.Namespace) -> int:
     check_train(args)
     from flows.train import run_train as train_flow
 
-    ids = train_flow(args.warehouse, kinds=args.kind, profile=args.profile, split=args.split, speakers=args.speakers,
+    profile = args.profile or ("paper" if args.released else "small")
+    ids = train_flow(args.warehouse, kinds=args.kind, profile=profile, split=args.split, speakers=args.speakers,
                      steps=args.steps, seed=args.seed, checkpoints=_checkpoints(args),
                      trust_checkpoint=args.trust_checkpoint, snapshot=args.snapshot,
-                     options=config_options(args.option), quiet=args.quiet)
+                     options=config_options(args.option), released=args.released, quiet=args.quiet)
     for kind, encoder_id in ids.items():
         print(f"{kind}\t{encoder_id}")
     return 0

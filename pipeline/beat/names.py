@@ -44,6 +44,12 @@ def speaker_id_of(take_id: str) -> int | None:
     return int(head) if head.isdigit() else None
 
 
+def take_type_of(take_id: str) -> int | None:
+    """The <type> digit of a BEAT take name (0 English speech, 1 English conversation, ...), or None."""
+    m = _TAKE_RE.match(take_id)
+    return int(m["type"]) if m is not None else None
+
+
 def is_take_name(stem: str) -> bool:
     """True when a file stem is a BEAT take name (as parse_take_name accepts it)."""
     m = _TAKE_RE.match(stem)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from pipeline.beat.names import is_take_name, speaker_id_of
+from pipeline.beat.names import is_take_name, speaker_id_of, take_type_of
 from pipeline.beat.take import BEAT_SPLIT_RULES, process_take
 from pipeline.datasets.recipe import Recipe, register
 from pipeline.formats.sources import scan_beat
@@ -47,4 +47,5 @@ BEAT = register(Recipe(
     split_rules=BEAT_SPLIT_RULES,
     splits="beat: BEAT's official tables by take id (1-hour speakers cut some takes in halves); "
            "qpgesture: QPGesture's file-name rule",
-    prepare=scan_beat, process=process_take, detect=detect_beat))
+    prepare=scan_beat, process=process_take, detect=detect_beat,
+    take_type=take_type_of))

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from pipeline.beat.names import take_type_of
 from pipeline.beat.take import beat_identity, take_name
 from pipeline.contract import SAMPLE_RATE
 from pipeline.datasets.recipe import Recipe, register
@@ -170,4 +171,5 @@ BEAT2 = register(Recipe(
            "sem/<take>.txt, train_test_split.csv (id,type)",
     joint_map=SMPLX, source_fps="mocap_frame_rate of each archive (30)", words="textgrid/<take>.TextGrid",
     split_rules=("csv",), splits="csv: train_test_split.csv's type per take (train, val, test, additional)",
-    prepare=prepare_beat2, process=process_beat2_take, detect=detect_beat2))
+    prepare=prepare_beat2, process=process_beat2_take, detect=detect_beat2,
+    take_type=take_type_of))

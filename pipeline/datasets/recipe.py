@@ -29,12 +29,27 @@ class Recipe:
     # how surely a folder is in this layout, looking only at its top (cheap): 0 not at all, 1 its files are
     # named as this dataset names them, 2 it holds the dataset's own marker (a metadata file, a folder name)
     detect: Callable[[Path], int]
+    # a take id -> its take type (BEAT names: the <type> digit, 0 English speech, 1 English conversation, ...),
+    # what `ingest --take-types` filters on; None: the dataset's names carry no type
+    take_type: Callable[[str], int | None] | None = None
 
     def check_split_rule(self, rule: str) -> str:
         """The rule if this dataset has it, else a ValueError listing the ones it has."""
         if rule not in self.split_rules:
             raise ValueError(f"dataset {self.name} has split rule(s) {', '.join(self.split_rules)}, not {rule!r}")
         return rule
+
+
+def keep_take_types(rec: Recipe, found: Prepared, take_types: list[int] | None) -> Prepared:
+    """`found` with only the takes of these types (all when None); ValueError for a dataset without types."""
+    if take_types is None:
+        return found
+    if rec.take_type is None:
+        raise ValueError(f"--take-types filters on BEAT take names' type digit; {rec.title} takes have none")
+    from dataclasses import replace
+
+    wanted = {int(t) for t in take_types}
+    return replace(found, takes=[t for t in found.takes if rec.take_type(t.take_id) in wanted])
 
 
 RECIPES: dict[str, Recipe] = {}

@@ -42,6 +42,14 @@ from pipeline.encoders.registry import (
     fit_trained_model,
     register,
 )
+from pipeline.encoders.released import (
+    check_fields,
+    milestones,
+    normalizer_metrics,
+    pose_training_inputs,
+    training_length,
+    with_mirrors,
+)
 
 DILATIONS = (1, 3, 9)
 SIGNATURE_REPEATS = CODES_PER_WINDOW
@@ -65,6 +73,9 @@ class VQVAEConfig(ModelConfig):
 
     # What a stored config without the field was made with: it must restore to the same behaviour.
     LEGACY_DEFAULTS: ClassVar[Mapping[str, Any]] = {"encode_scope": "take", "signature_space": "features"}
+    # What `train --released` sets (`released_options`): QPGesture's codebook/configs/codebook.yml and train.py.
+    RELEASED_FIELDS: ClassVar[tuple[str, ...]] = ("epochs", "lr_milestones", "lr_gamma", "mirror", "restart_reset",
+                                                   "laplace_eps", "zero_output_init", "normalizer_scope")
 
     n_codes: int = 512
     code_dim: int = 512
@@ -86,10 +97,22 @@ class VQVAEConfig(ModelConfig):
     seed: int = 0
     encode_scope: str = "window"  # database codes: each 240-frame window alone, or "take" (whole, with a halo)
     signature_space: str = "normalised"  # code signatures in model units, or "features" (de-normalised)
+    # Released training (`train --released`, RELEASED_FIELDS); the defaults are gesturedb's choices.
+    epochs: int = 0  # > 0: train this many passes over the windows instead of `steps`; milestones count epochs
+    lr_milestones: tuple[int, ...] = ()  # steps (epochs when epochs > 0) after which lr is multiplied by lr_gamma
+    lr_gamma: float = 0.1
+    mirror: str = "off"  # "x", "y", "z": add every take's left/right mirror image; "auto": the skeleton's axis
+    restart_reset: bool = True  # a restarted dead code's EMA count and sum restart too (released: they do not)
+    zero_output_init: bool = True  # the decoder's output conv starts at zero (released: PyTorch's default init)
+    normalizer_scope: str = "split"  # mean/std over the training split's frames, or "all" takes of the warehouse
 
     def __post_init__(self) -> None:
         # from_dict hands lists over; keep the frozen value hashable and plain
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        object.__setattr__(self, "lr_milestones", milestones(self.lr_milestones))
+        check_fields(self)
+        if not 0.0 < self.lr_gamma <= 1.0 or self.laplace_eps < 0:
+            raise ValueError(f"need 0 < lr_gamma <= 1 and laplace_eps >= 0, got {self.lr_gamma}, {self.laplace_eps}")
         if self.encode_scope not in ENCODE_SCOPES:
             raise ValueError(f"encode_scope must be one of {ENCODE_SCOPES}, got {self.encode_scope!r}")
         if self.signature_space not in SIGNATURE_SPACES:
@@ -123,6 +146,20 @@ class VQVAEConfig(ModelConfig):
         """CPU profile: trains to usable reconstruction on ~30k frames in about a minute on 2 cores."""
         return cls(n_codes=256, code_dim=64, width=64, window=64, stride=16, lr=1e-3,
                    betas=(0.9, 0.999), batch_size=32, steps=1000)
+
+    @classmethod
+    def released_options(cls, profile: str = "paper", steps: int | None = None) -> dict[str, Any]:
+        """The released training (codebook/configs/codebook.yml, codebook/train.py, models/bottleneck.py) as
+        field values: 500 epochs, MultiStepLR x0.1 after epochs 100 and 200, mirror images of the training
+        takes, a restarted code keeps its EMA count and sum, no Laplace smoothing, PyTorch's default init of
+        the output conv, mean/std over every take. At the small profile (CPU) the schedule is scaled to its
+        `steps` updates: milestones at 1/5 and 2/5 of them."""
+        common = {"lr_gamma": 0.1, "mirror": "auto", "restart_reset": False, "laplace_eps": 0.0,
+                  "zero_output_init": False, "normalizer_scope": "all"}
+        if profile == "paper":
+            return {**common, "epochs": 500, "lr_milestones": (100, 200)}
+        n = steps or getattr(cls, profile)().steps
+        return {**common, "epochs": 0, "lr_milestones": (max(1, n // 5), max(2, 2 * n // 5))}
 
 
 # ---------------------------------------------------------------- data
@@ -191,7 +228,7 @@ def _encoder(feature_dim: int, width: int, code_dim: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def _decoder(code_dim: int, width: int, feature_dim: int) -> nn.Sequential:
+def _decoder(code_dim: int, width: int, feature_dim: int, zero_output: bool = True) -> nn.Sequential:
     # mirror of the encoder: widest dilation first, so the stack undoes the encoder's last one first
     layers: list[nn.Module] = [nn.Conv1d(code_dim, width, 3, padding=1)]
     for _ in range(3):
@@ -200,8 +237,9 @@ def _decoder(code_dim: int, width: int, feature_dim: int) -> nn.Sequential:
     out = nn.Conv1d(width, feature_dim, 3, padding=1)
     # Start at the mean pose (0 in normalised units). A randomly initialised output is jagged, and the
     # L1 velocity/acceleration terms then spend the first ~100 steps flattening it instead of fitting.
-    nn.init.zeros_(out.weight)
-    nn.init.zeros_(out.bias)
+    if zero_output:
+        nn.init.zeros_(out.weight)
+        nn.init.zeros_(out.bias)
     layers.append(out)
     return nn.Sequential(*layers)
 
@@ -213,10 +251,11 @@ class EMACodebook(nn.Module):
     """
 
     def __init__(self, n_codes: int, code_dim: int, decay: float = 0.99, dead_threshold: float = 1.0,
-                 laplace_eps: float = 1e-5) -> None:
+                 laplace_eps: float = 1e-5, restart_reset: bool = True) -> None:
         super().__init__()
         self.n_codes, self.code_dim = n_codes, code_dim
         self.decay, self.dead_threshold, self.laplace_eps = decay, dead_threshold, laplace_eps
+        self.restart_reset = restart_reset
         # random until the first training batch replaces it, so an untrained model still encodes
         self.register_buffer("embedding", torch.randn(n_codes, code_dim))
         self.register_buffer("ema_count", torch.zeros(n_codes))
@@ -251,18 +290,22 @@ class EMACodebook(nn.Module):
         sums = torch.zeros_like(self.ema_sum).index_add_(0, idx, z)
         self.ema_count.mul_(self.decay).add_(counts, alpha=1.0 - self.decay)
         self.ema_sum.mul_(self.decay).add_(sums, alpha=1.0 - self.decay)
-        # Laplace smoothing keeps rarely used codes from dividing by ~0
+        # Laplace smoothing keeps rarely used codes from dividing by ~0 (laplace_eps=0, as released: plain
+        # sum / count; a code whose count underflows to 0 is dead and replaced below)
         total = self.ema_count.sum()
         smoothed = (self.ema_count + self.laplace_eps) / (total + self.n_codes * self.laplace_eps) * total
-        self.embedding.copy_(self.ema_sum / smoothed[:, None])
+        self.embedding.copy_(self.ema_sum / smoothed[:, None].clamp_min(torch.finfo(smoothed.dtype).tiny))
 
         dead = self.ema_count < self.dead_threshold
         # one draw for every code keeps the RNG stream independent of how many died
         fresh = z[torch.randint(z.shape[0], (self.n_codes,), device=z.device)]
         self.embedding.copy_(torch.where(dead[:, None], fresh, self.embedding))
-        self.ema_count.copy_(torch.where(dead, torch.full_like(self.ema_count, self.dead_threshold),
-                                         self.ema_count))
-        self.ema_sum.copy_(torch.where(dead[:, None], fresh * self.dead_threshold, self.ema_sum))
+        if self.restart_reset:
+            self.ema_count.copy_(torch.where(dead, torch.full_like(self.ema_count, self.dead_threshold),
+                                             self.ema_count))
+            self.ema_sum.copy_(torch.where(dead[:, None], fresh * self.dead_threshold, self.ema_sum))
+        # else, as released: the restarted code keeps its decayed count and sum, so it stays dead (and is
+        # drawn again) until batches assign it enough to lift its count over the threshold
         return int(dead.sum())
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -287,8 +330,8 @@ class GestureVQVAE(nn.Module):
         self.config = config
         self.encoder = _encoder(config.feature_dim, config.width, config.code_dim)
         self.quantizer = EMACodebook(config.n_codes, config.code_dim, config.decay,
-                                     config.dead_threshold, config.laplace_eps)
-        self.decoder = _decoder(config.code_dim, config.width, config.feature_dim)
+                                     config.dead_threshold, config.laplace_eps, config.restart_reset)
+        self.decoder = _decoder(config.code_dim, config.width, config.feature_dim, config.zero_output_init)
 
     @property
     def codebook(self) -> torch.Tensor:
@@ -375,6 +418,8 @@ def train_vqvae(
     callback: Callable[[int, dict[str, float]], None] | None = None,
     device: str | torch.device = "cpu",
     max_eval_windows: int | None = None,
+    normalizer_takes: list[np.ndarray] | None = None,
+    joints: tuple[str, ...] | None = None,
 ) -> TrainedVQVAE:
     """Train a gesture VQ-VAE on (F, D) takes; deterministic given config.seed.
 
@@ -383,42 +428,55 @@ def train_vqvae(
     gets the mean of each loss component since the last call. The torch RNG is forked, so the
     caller's global RNG state is left as it was; the thread count is the caller's to set.
     `max_eval_windows` caps (evenly spaced) the windows the final recon metric runs on.
+
+    The normaliser is fitted on `normalizer_takes` when given (normalizer_scope="all": every take of the
+    warehouse), else on `takes`; mirror images (config.mirror an axis; `joints` names the poses' joints,
+    BEAT's 15 by default) join the training windows after it, as released. With config.epochs the run
+    is that many passes of the windows; lr_milestones (in epochs then, else in steps) multiply the rate
+    by lr_gamma once each (MultiStepLR).
     """
     config = config or VQVAEConfig.small()
     takes = _check_takes(takes, config.feature_dim)
+    mean, std = fit_normalizer(_check_takes(normalizer_takes, config.feature_dim) if normalizer_takes is not None
+                               else takes, config.std_floor)
+    takes = with_mirrors(takes, config.mirror, joints)
     lengths = np.array([len(t) for t in takes], dtype=np.int64)
     starts = _window_starts(lengths, config.window, config.stride)
     if len(starts) == 0:
         raise ValueError(f"no take holds a full window of {config.window} frames")
-    mean, std = fit_normalizer(takes, config.std_floor)
+    n_steps, per_unit = training_length(config, len(starts))
     device = torch.device(device)
     frames = torch.from_numpy((np.concatenate(takes) - mean) / std).to(device)
     offsets = torch.arange(config.window, device=device)
     rng = np.random.default_rng(config.seed)
-    history: dict[str, list[float]] = {k: [] for k in _LOSS_KEYS}
+    history: dict[str, list[float]] = {**{k: [] for k in _LOSS_KEYS}, "lr": []}
     t0 = time.perf_counter()
 
     with torch.random.fork_rng(devices=_fork_devices(device)):
         torch.manual_seed(config.seed)
         model = GestureVQVAE(config).to(device)
         opt = torch.optim.Adam(model.parameters(), lr=config.lr, betas=config.betas)
+        sched = torch.optim.lr_scheduler.MultiStepLR(
+            opt, milestones=[m * per_unit for m in config.lr_milestones], gamma=config.lr_gamma)
         model.train()
         last_logged = 0
-        for step in range(1, config.steps + 1):
+        for step in range(1, n_steps + 1):
             pick = rng.choice(len(starts), size=config.batch_size, replace=len(starts) < config.batch_size)
             batch = frames[torch.from_numpy(starts[pick]).to(device)[:, None] + offsets]
             _, losses = model(batch)
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
+            history["lr"].append(float(opt.param_groups[0]["lr"]))  # the rate this step used
             opt.step()
+            sched.step()
             # one host transfer per step rather than one per component
             values = torch.stack([losses[k].detach().float() for k in _LOSS_KEYS]).tolist()
             for k, v in zip(_LOSS_KEYS, values):
                 history[k].append(v)
-            if step % max(log_every, 1) == 0 or step == config.steps:
+            if step % max(log_every, 1) == 0 or step == n_steps:
                 means = {k: float(np.mean(history[k][last_logged:])) for k in _LOSS_KEYS}
                 last_logged = step
-                logger.info("vqvae step %d/%d: %s", step, config.steps,
+                logger.info("vqvae step %d/%d: %s", step, n_steps,
                             " ".join(f"{k}={v:.4g}" for k, v in means.items()))
                 if callback is not None:
                     callback(step, means)
@@ -427,6 +485,8 @@ def train_vqvae(
     trained = TrainedVQVAE(model, mean, std, config, history)
     trained.metrics = _final_metrics(trained, frames, starts, takes, max_eval_windows)
     trained.metrics["train_seconds"] = time.perf_counter() - t0
+    trained.metrics["train_steps"] = n_steps
+    trained.metrics["final_lr"] = float(opt.param_groups[0]["lr"])
     return trained
 
 
@@ -668,7 +728,8 @@ def trained_from_checkpoint(d: dict[str, Any], device: str | torch.device = "cpu
 
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
-    fitted = fit_trained_model(VQVAEConfig, train_vqvae, state_for_checkpoint, data, request)
+    fitted = fit_trained_model(VQVAEConfig, train_vqvae, state_for_checkpoint, data, request,
+                               prepare=pose_training_inputs, extra_metrics=normalizer_metrics)
     fitted.n_codes = fitted.model.config.n_codes
     fitted.outputs = {"code_signatures": code_signatures(fitted.model)}
     return fitted
@@ -681,4 +742,5 @@ def _encode(trained: TrainedVQVAE, item: EncoderInput, config: dict) -> dict:
 GESTURE_VQVAE = register(EncoderKind(
     name="gesture_vqvae", group="gesture", id_prefix="vq", config_type=VQVAEConfig, reads="poses",
     trains_on="poses", tables=("gesture_codes",), train_tables=("code_signatures",), fit=_fit,
-    load=lambda stored: trained_from_checkpoint(stored.state), encode=_encode))
+    load=lambda stored: trained_from_checkpoint(stored.state), encode=_encode,
+    released=VQVAEConfig.released_options))

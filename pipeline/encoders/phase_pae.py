@@ -53,10 +53,18 @@ from pipeline.encoders.registry import (
     fit_trained_model,
     register,
 )
+from pipeline.encoders.released import (
+    check_fields,
+    normalizer_metrics,
+    pose_training_inputs,
+    training_length,
+    with_mirrors,
+)
 
 # Keeps the power-weighted mean frequency and sqrt finite (and differentiable) for a flat latent.
 _POWER_EPS = 1e-12
 CONV_METHODS = ("fft", "direct")
+TIME_AXES = ("centred", "released")
 
 
 @dataclass(frozen=True)
@@ -66,6 +74,9 @@ class PAEConfig(ModelConfig):
     RENAMED_KEYS = {"n_features": "feature_dim"}  # the name checkpoints before the contract module used
     # What a stored config without the field was trained with: it must restore to the same layers.
     LEGACY_DEFAULTS: ClassVar[Mapping[str, Any]] = {"latent_batchnorm": False}
+    # What `train --released` sets (`released_options`): QPGesture's codebook/PAE.py and codebook.yml.
+    RELEASED_FIELDS: ClassVar[tuple[str, ...]] = ("time_axis", "loss_scale", "epochs", "restart_period",
+                                                   "restart_mult", "mirror", "normalizer_scope")
 
     window: int = FRAMES_PER_WINDOW
     n_channels: int = PHASE_CHANNELS
@@ -82,12 +93,23 @@ class PAEConfig(ModelConfig):
     # True: BatchNorm + tanh on the latent and BatchNorm before atan2, as released; False: gesturedb's
     # earlier layers (raw second-conv latent, atan2 of the Linear output).
     latent_batchnorm: bool = True
+    # Released training (`train --released`, RELEASED_FIELDS); the defaults are gesturedb's choices.
+    time_axis: str = "centred"  # the sinusoids' t: (k - (T-1)/2) / fps, or "released": linspace(-T/2fps, T/2fps, T)
+    loss_scale: float = 1.0  # the training loss is loss_scale x MSE (released: 300)
+    epochs: int = 0  # > 0: train this many passes over the windows instead of `steps`; restart_period counts epochs
+    mirror: str = "off"  # "x", "y", "z": add every take's left/right mirror image; "auto": the skeleton's axis
+    normalizer_scope: str = "split"  # mean/std over the training split's frames, or "all" takes of the warehouse
 
     def __post_init__(self) -> None:
         if self.window < 4 or min(self.n_channels, self.hidden, self.feature_dim, self.fps) < 1:
             raise ValueError(f"invalid PAEConfig sizes: {self}")
         if min(self.batch_size, self.restart_period, self.restart_mult) < 1 or self.steps < 0:
             raise ValueError(f"invalid PAEConfig schedule: {self}")
+        check_fields(self)
+        if self.time_axis not in TIME_AXES:
+            raise ValueError(f"time_axis must be one of {TIME_AXES}, got {self.time_axis!r}")
+        if self.loss_scale <= 0:
+            raise ValueError(f"loss_scale must be > 0, got {self.loss_scale}")
         if self.latent_batchnorm and self.batch_size < 2:
             # the BatchNorm before atan2 sees one value per window: a batch of one has no variance
             raise ValueError(f"latent_batchnorm needs batch_size >= 2, got {self.batch_size}")
@@ -112,6 +134,19 @@ class PAEConfig(ModelConfig):
     def small(cls) -> PAEConfig:
         """Same architecture, larger lr and a few hundred steps: CPU tests and the demo (<= 60 s on 2 cores)."""
         return cls(lr=1e-3, batch_size=32, steps=400, restart_period=400, restart_mult=1)
+
+    @classmethod
+    def released_options(cls, profile: str = "paper", steps: int | None = None) -> dict[str, Any]:
+        """The released training (codebook/PAE.py) as field values: t = linspace(-2, 2, 240), loss 300 x MSE,
+        warm restarts after 10, 20 and 40 epochs and the epoch-70 checkpoint (the end of the third cycle),
+        mirror images of the training takes, mean/std over every take. At the small profile (CPU) the cycles
+        are scaled to its `steps` updates: 1/7, 2/7 and 4/7 of them."""
+        common = {"time_axis": "released", "loss_scale": 300.0, "restart_mult": 2, "mirror": "auto",
+                  "normalizer_scope": "all"}
+        if profile == "paper":
+            return {**common, "epochs": 70, "restart_period": 10}
+        n = steps or getattr(cls, profile)().steps
+        return {**common, "epochs": 0, "restart_period": max(1, n // 7)}
 
 
 @dataclass
@@ -214,8 +249,15 @@ def fft_parameters(latent: torch.Tensor, fps: float) -> tuple[torch.Tensor, torc
     return frequency, amplitude, offset
 
 
-def window_times(window: int, fps: float) -> torch.Tensor:
-    """Sample times (s) of a window, centred on its middle: linspace(-(T-1)/2, (T-1)/2, T) / fps."""
+def window_times(window: int, fps: float, axis: str = "centred") -> torch.Tensor:
+    """Sample times (s) of a window: "centred" linspace(-(T-1)/2, (T-1)/2, T) / fps, the frames' own times
+    about the middle; "released" linspace(-T/(2 fps), T/(2 fps), T) (QPGesture's PAE: -2 .. 2 s for 240
+    frames at 60 fps, a spacing of 4/239 s rather than 1/60 s)."""
+    if axis == "released":
+        half = window / (2.0 * fps)  # numpy's linspace in float64, then float32, as PAE.py builds it
+        return torch.from_numpy(np.linspace(-half, half, window, dtype=np.float32))
+    if axis != "centred":
+        raise ValueError(f"time axis must be one of {TIME_AXES}, got {axis!r}")
     half = (window - 1) / 2.0
     return torch.linspace(-half, half, window, dtype=torch.float32) / fps
 
@@ -249,7 +291,7 @@ class PeriodicAutoencoder(nn.Module):
         self.dec1 = nn.Conv1d(c, h, k)
         self.dec_norm = nn.BatchNorm1d(h)
         self.dec2 = nn.Conv1d(h, d, k)
-        self.register_buffer("t", window_times(k, config.fps), persistent=False)
+        self.register_buffer("t", window_times(k, config.fps, config.time_axis), persistent=False)
 
     def _conv(self, layer: nn.Conv1d, x: torch.Tensor, method: str | None) -> torch.Tensor:
         return same_conv1d(x, layer.weight, layer.bias, method or self.conv_method)
@@ -354,12 +396,20 @@ def _gather(big: torch.Tensor, starts: torch.Tensor, window: int) -> torch.Tenso
     return big.unfold(1, window, 1)[:, starts].permute(1, 0, 2).contiguous()
 
 
-def train_pae(takes: list[np.ndarray], config: PAEConfig | None = None) -> TrainedPAE:
-    """Train a PAE on raw (F, D) rotation-matrix takes; deterministic for a given config.seed."""
+def train_pae(takes: list[np.ndarray], config: PAEConfig | None = None,
+              normalizer_takes: list[np.ndarray] | None = None, joints: tuple[str, ...] | None = None) -> TrainedPAE:
+    """Train a PAE on raw (F, D) rotation-matrix takes; deterministic for a given config.seed.
+
+    The normaliser is fitted on `normalizer_takes` when given (normalizer_scope="all"), else on `takes`;
+    mirror images (config.mirror an axis; `joints` names the poses' joints, BEAT's 15 by default) join the
+    training windows after it. With config.epochs the run is that many passes over the windows (stride 1,
+    as released) and restart_period counts epochs; the loss is config.loss_scale x MSE."""
     config = config or PAEConfig.small()
     takes = [_check_take(t, config.feature_dim) for t in takes]
-    mean, std = fit_normalizer(takes)
-    big, starts = _training_windows(takes, mean, std, config.window)
+    mean, std = fit_normalizer([_check_take(t, config.feature_dim) for t in normalizer_takes]
+                               if normalizer_takes is not None else takes)
+    big, starts = _training_windows(with_mirrors(takes, config.mirror, joints), mean, std, config.window)
+    n_steps, per_unit = training_length(config, len(starts))
     gen = torch.Generator().manual_seed(config.seed)
     # Seed the init locally so training does not disturb (or depend on) the caller's global RNG.
     with torch.random.fork_rng(devices=[]):
@@ -367,25 +417,31 @@ def train_pae(takes: list[np.ndarray], config: PAEConfig | None = None) -> Train
         model = PeriodicAutoencoder(config)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(
-        opt, T_0=config.restart_period, T_mult=config.restart_mult
+        opt, T_0=config.restart_period * per_unit, T_mult=config.restart_mult
     )
     model.train()
     history: list[float] = []
-    for _ in range(config.steps):
+    for _ in range(n_steps):
         idx = torch.randint(len(starts), (config.batch_size,), generator=gen)
         batch = _gather(big, starts[idx], config.window)
         recon, _ = model(batch)
-        loss = F.mse_loss(recon, batch)
+        loss = pae_loss(recon, batch, config.loss_scale)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         history.append(float(loss.detach()))
     model.eval()
-    metrics = {"final_mse": _eval_mse(model, big, starts, config.window)}
+    metrics = {"final_mse": _eval_mse(model, big, starts, config.window), "train_steps": n_steps}
     if history:
         metrics["final_train_loss"] = float(np.mean(history[-10:]))
     return TrainedPAE(model=model, mean=mean, std=std, config=config, history=history, metrics=metrics)
+
+
+def pae_loss(recon: torch.Tensor, target: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
+    """The training loss: scale x the mean squared error (released: 300 x MSE)."""
+    loss = F.mse_loss(recon, target)
+    return loss if scale == 1.0 else scale * loss
 
 
 # Windows used for the final-MSE metric: evenly spaced over the training set so it is deterministic.
@@ -525,7 +581,8 @@ def trained_from_checkpoint(d: dict) -> TrainedPAE:
 
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
-    return fit_trained_model(PAEConfig, train_pae, state_for_checkpoint, data, request)
+    return fit_trained_model(PAEConfig, train_pae, state_for_checkpoint, data, request,
+                             prepare=pose_training_inputs, extra_metrics=normalizer_metrics)
 
 
 def _encode(trained: TrainedPAE, item: EncoderInput, config: dict) -> dict:
@@ -534,7 +591,8 @@ def _encode(trained: TrainedPAE, item: EncoderInput, config: dict) -> dict:
 
 PHASE_PAE = register(EncoderKind(
     name="phase_pae", group="phase", id_prefix="pae", config_type=PAEConfig, reads="poses", trains_on="poses",
-    tables=("phase",), fit=_fit, load=lambda stored: trained_from_checkpoint(stored.state), encode=_encode))
+    tables=("phase",), fit=_fit, load=lambda stored: trained_from_checkpoint(stored.state), encode=_encode,
+    released=PAEConfig.released_options))
 
 
 __all__ = [

@@ -50,6 +50,10 @@ class TrainingSet:
     split: str
     n_takes: int
     skeleton: Any = None  # poses: the first training speaker's Skeleton (bone lengths, joint map)
+    rotation_convention: str | None = None  # poses: how the takes' matrices were made (physical, qpgesture)
+    # poses: every committed take of the warehouse (all speakers and splits), loaded when called; for the
+    # normaliser of normalizer_scope="all"
+    all_clips: Callable[[], list[np.ndarray]] | None = None
 
     @property
     def n_items(self) -> int:
@@ -115,6 +119,8 @@ class EncoderKind:
     takes_checkpoint: bool = False  # registers a user's checkpoint file instead of training when one is named
     from_checkpoint: bool = False  # its weights stay in the user's file; the warehouse keeps only the path
     train_tables: tuple[str, ...] = ()  # tables `fit` fills through Fitted.outputs
+    # the config fields `train --released` sets, for a profile and its step count: (profile, steps) -> options
+    released: Callable[[str, int | None], dict[str, Any]] | None = None
 
     def __post_init__(self) -> None:
         if self.reads not in INPUTS:
@@ -249,10 +255,14 @@ def apply_options(config: Any, options: dict[str, Any]) -> Any:
 
 
 def _typed(name: str, value: Any, current: Any) -> Any:
-    """A command-line string as the type of the field's current value (bool, int, float or str)."""
+    """A command-line string as the type of the field's current value (bool, int, float, str, or a tuple
+    of ints or floats written "100,200")."""
     if not isinstance(value, str) or isinstance(current, str) or current is None:
         return value
     try:
+        if isinstance(current, tuple):
+            kind = float if any(isinstance(v, float) for v in current) else int
+            return tuple(kind(v) for v in value.replace(" ", "").split(",") if v)
         if isinstance(current, bool):
             if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
                 raise ValueError(value)
@@ -263,10 +273,13 @@ def _typed(name: str, value: Any, current: Any) -> Any:
 
 
 def fit_trained_model(config_type: Any, train: Callable, to_state: Callable, data: TrainingSet,
-                      request: TrainRequest) -> Fitted:
+                      request: TrainRequest, prepare: Callable | None = None,
+                      extra_metrics: Callable[[dict], dict] | None = None) -> Fitted:
     """Train a model at the request's profile; its id hashes the checkpoint state and the training data.
 
-    `train(clips, config)` returns an object with `metrics` and `history` (the loss curve)."""
+    `train(clips, config, **extras)` returns an object with `metrics` and `history` (the loss curve);
+    `prepare(data, config)` -> (config, extras) resolves what the config leaves to the data (a mirror
+    axis, an all-takes normaliser), and `extra_metrics(extras)` says what the encoders row records of it."""
     import time
 
     config = profile_config(config_type, request)
@@ -274,11 +287,13 @@ def fit_trained_model(config_type: Any, train: Callable, to_state: Callable, dat
         from dataclasses import replace
 
         config = replace(config, feature_dim=int(np.asarray(data.clips[0]).shape[-1]))
+    config, extras = prepare(data, config) if prepare is not None else (config, {})
     t0 = time.perf_counter()
-    trained = train(data.clips, config)
+    trained = train(data.clips, config, **extras)
     seconds = time.perf_counter() - t0
     state = to_state(trained)
-    metrics = {**trained.metrics, "train_seconds": round(seconds, 2), **loss_summary(trained.history)}
+    metrics = {**trained.metrics, "train_seconds": round(seconds, 2), **loss_summary(trained.history),
+               **(extra_metrics(extras) if extra_metrics is not None else {})}
     return Fitted(trained, config.to_dict(), identity=(state, data.fingerprint), state=state,
                   metrics=plain_metrics(metrics))
 

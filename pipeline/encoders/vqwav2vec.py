@@ -590,6 +590,12 @@ def _fit(data: TrainingSet | None, request: TrainRequest) -> Fitted:
     return fit_vqwav2vec(data, request)
 
 
+def _released(profile: str, steps: int | None) -> dict[str, Any]:
+    from pipeline.encoders.vqwav2vec_train import VqWav2VecTrainConfig
+
+    return VqWav2VecTrainConfig.released_options(profile, steps)
+
+
 def _load(stored: StoredEncoder) -> VqWav2Vec:
     if stored.state is None and stored.checkpoint and Path(stored.checkpoint).is_absolute():
         # a row of a file registered before weights were copied into the warehouse: it still points at it
@@ -610,4 +616,4 @@ def _encode(model: VqWav2Vec, item: EncoderInput, config: dict) -> dict:
 AUDIO_UNITS_VQWAV2VEC = register(EncoderKind(
     name="audio_units_vqwav2vec", group="audio", id_prefix="w2v", config_type=VqWav2VecConfig, reads="audio",
     trains_on="audio", tables=("audio_units",), default=True, takes_checkpoint=True, fit=_fit, load=_load,
-    encode=_encode))
+    encode=_encode, released=_released))

@@ -84,6 +84,7 @@ class VqWav2VecTrainConfig(ModelConfig):
     temp_start: float = 2.0
     temp_end: float = 0.5
     temp_anneal_fraction: float = 0.7
+    temp_decay: float = 0.0  # > 0: tau = max(temp_start * temp_decay ** update, temp_end), fairseq's (0.999995)
     clip_norm: float = 0.0  # 0: no clipping
     seed: int = 0
 
@@ -109,6 +110,8 @@ class VqWav2VecTrainConfig(ModelConfig):
             raise ValueError(f"proj_init_std and lr must be > 0, got {self.proj_init_std}, {self.lr}")
         if not 0 < self.temp_end <= self.temp_start or not 0 < self.temp_anneal_fraction <= 1:
             raise ValueError("need 0 < temp_end <= temp_start and 0 < temp_anneal_fraction <= 1")
+        if not 0 <= self.temp_decay < 1:
+            raise ValueError(f"temp_decay must lie in [0, 1), got {self.temp_decay}")
         min_steps = self.model_config().receptive_field + self.stride * (self.step_offset + self.prediction_steps)
         if self.crop_samples < min_steps:
             raise ValueError(f"crop_samples {self.crop_samples} leaves no step to predict: need >= {min_steps}")
@@ -136,6 +139,17 @@ class VqWav2VecTrainConfig(ModelConfig):
                    diversity_weight=0.2, confidence_weight=0.2, crop_samples=16_000, batch_size=8, steps=700,
                    lr=5e-3, warmup_steps=50, min_lr=1e-5)
 
+    @classmethod
+    def released_options(cls, profile: str = "paper", steps: int | None = None) -> dict[str, Any]:
+        """fairseq's README command for the Gumbel vq-wav2vec (what trained the vq-wav2vec.pt QPGesture loads):
+        K = 12, 1000 warm-up updates from 1e-7 to a peak of 1e-5, cosine down to 1e-6, tau x0.999995 per
+        update (the paper profile's GELU is fairseq's `--activation gelu` already). The small profile trains
+        its own recipe (the published one does not learn at CPU sizes): nothing to set there."""
+        if profile != "paper":
+            return {}
+        return {"prediction_steps": 12, "warmup_steps": 1000, "warmup_init_lr": 1e-7, "lr": 1e-5, "min_lr": 1e-6,
+                "temp_decay": 0.999995}
+
     def model_config(self) -> VqWav2VecConfig:
         """The code-producing part as the inference module (and an official checkpoint's args) describe it."""
         return VqWav2VecConfig(
@@ -158,7 +172,10 @@ class VqWav2VecTrainConfig(ModelConfig):
 
 
 def gumbel_temperature(step: int, total_steps: int, config: VqWav2VecTrainConfig) -> float:
-    """tau at an update: linear from temp_start to temp_end over the first temp_anneal_fraction, then held."""
+    """tau at an update: linear from temp_start to temp_end over the first temp_anneal_fraction, then held;
+    with temp_decay, fairseq's max(temp_start * temp_decay ** step, temp_end)."""
+    if config.temp_decay > 0:
+        return max(config.temp_start * config.temp_decay ** step, config.temp_end)
     anneal = max(1.0, config.temp_anneal_fraction * total_steps)
     frac = min(1.0, step / anneal)
     return config.temp_start + frac * (config.temp_end - config.temp_start)

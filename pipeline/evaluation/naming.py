@@ -20,8 +20,9 @@ PAPER_AUDIO_KIND = "audio_units_vqwav2vec"
 _UNIT_PREFIX = "audio_units_"
 FULL_METHOD = "qpgesture"
 # Profiles that are the paper's encoders: the paper profile, and published weights registered as they are
-# (`train --vqwav2vec vq-wav2vec.pt`: fairseq's LibriSpeech model; the text encoder's pretrained MiniLM).
-PAPER_PROFILES = ("paper", "loaded")
+# (`train --vqwav2vec vq-wav2vec.pt`: fairseq's LibriSpeech model; the text encoder's pretrained MiniLM), and
+# the paper profile trained by `train --released` (the released schedules, normaliser and augmentation).
+PAPER_PROFILES = ("paper", "loaded", "released")
 CUSTOM = "custom"  # a `paper` row trained with other settings than the paper profile's
 # The encoders the full method's search depends on, in the order a name lists them.
 SEARCH_ENCODERS = ("gesture", "phase", "audio")

@@ -41,7 +41,8 @@ def test_a_small_demo_runs_the_whole_pipeline(tmp_path, prefect_harness):
 
     # the GENEA protocol's table (8 columns); the repr and beat tables follow it with 11 and 4
     names = [line.split("|")[0].strip() for line in out.stdout.splitlines() if line.count("|") == 7]
-    assert names == ["Name", "Ground Truth", "qpgesture", "random", "audio_only", "text_only", "no_phase"]
+    # the small profiles' method name says so (pipeline/evaluation/naming.py)
+    assert names == ["Name", "Ground Truth", "qpgesture[small]", "random", "audio_only", "text_only", "no_phase"]
     assert "encoders: gesture vq-" in out.stdout
     steps = query(Warehouse(wh), "SELECT kind, json_extract(config_json, '$.steps')::INT AS steps FROM encoders "
                                  "WHERE kind IN ('gesture_vqvae', 'phase_pae') ORDER BY kind").to_pylist()

@@ -29,7 +29,9 @@ def test_every_group_has_its_kinds():
         "audio_units_vqwav2vec": "audio", "text_minilm": "text", "fgd_autoencoder": "fgd"}
     assert {k.id_prefix for k in kinds.values()} == {"vq", "pae", "mfcc", "w2v", "txt", "fgd"}
     assert [k.name for k in kinds.values() if k.default] == ["audio_units_vqwav2vec"]
-    assert [k.name for k in kinds.values() if k.takes_checkpoint] == ["audio_units_vqwav2vec"]
+    # vq-wav2vec registers a fairseq file (--vqwav2vec), the text encoder a sentence-transformers folder (--text-model)
+    assert [k.name for k in kinds.values() if k.takes_checkpoint] == ["audio_units_vqwav2vec", "text_minilm"]
+    assert [k.name for k in kinds.values() if k.released] == ["gesture_vqvae", "phase_pae", "audio_units_vqwav2vec"]
     assert kinds["gesture_vqvae"].tables == ("gesture_codes",)
     assert kinds["gesture_vqvae"].train_tables == ("code_signatures",)
     assert kinds["text_minilm"].reads == "words" and kinds["text_minilm"].trains_on is None

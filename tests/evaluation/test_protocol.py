@@ -100,6 +100,9 @@ def test_qpgesture_only_with_the_papers_encoders():
     assert encoder_profiles(paper)["gesture"] == "paper"
     assert method_label("qpgesture", "audio_units_vqwav2vec", encoder_profiles(paper)) == "qpgesture"
     assert method_label("qpgesture", "audio_units_mfcc", encoder_profiles(paper)) == "qpgesture[mfcc]"
+    # paper-size encoders trained by `train --released` (profile `released`) are the released method's too
+    released = {**paper, "gesture": _record("gesture_vqvae", "released"), "phase": _record("phase_pae", "released")}
+    assert method_label("qpgesture", "audio_units_vqwav2vec", encoder_profiles(released)) == "qpgesture"
     # mixed profiles name each search encoder's
     mixed = encoder_profiles({**paper, "phase": _record("phase_pae", "small")})
     assert method_label("qpgesture", "audio_units_vqwav2vec", mixed) == \
