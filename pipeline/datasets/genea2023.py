@@ -7,7 +7,6 @@ ships the main agent's speech without motion (the challenge's inputs), so a take
 """
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from pipeline.datasets.take import (
 from pipeline.errors import AudioError, BvhError, DatasetError, TextGridError
 from pipeline.formats.audio import load_audio
 from pipeline.formats.bvh import read_bvh
+from pipeline.formats.metadata_csv import csv_records
 from pipeline.formats.sources import Prepared, TakeSource, prepared, walk_files
 from pipeline.formats.word_tsv import read_word_tsv
 from pipeline.motion.joint_maps import GENEA2023
@@ -52,34 +52,20 @@ def read_metadata(path: Path) -> dict[str, dict[str, Agent]]:
     main-agent_has_fingers, interloctr_id, interloctr_has_fingers, as published)."""
     if not path.is_file():
         raise DatasetError(path, f"metadata.csv is missing (columns {','.join(METADATA_COLUMNS)})")
-    with open(path, newline="", encoding="utf-8-sig") as f:
-        reader = csv.reader(f)
-        header = [c.strip() for c in next(reader, [])]
-        missing = [c for c in METADATA_COLUMNS if c not in header]
-        if missing:
-            raise DatasetError(path, f"expected the header {','.join(METADATA_COLUMNS)}; it has no "
-                                     f"{', '.join(missing)} (header: {','.join(header) or 'none'})")
-        at = {c: header.index(c) for c in METADATA_COLUMNS}
-        out: dict[str, dict[str, Agent]] = {}
-        for n, row in enumerate(reader, start=2):
-            if not any(c.strip() for c in row):
-                continue
-            if len(row) < len(header):
-                raise DatasetError(path, f"expected {len(header)} fields ({','.join(header)}), got "
-                                         f"{','.join(row)!r}", line=n)
-            value = {c: row[i].strip() for c, i in at.items()}
-            agents = {}
-            for role in ROLES:
-                speaker, fingers = value[f"{role}_id"], value[f"{role}_has_fingers"]
-                if not speaker.isdigit():
-                    raise DatasetError(path, f"{role}_id {speaker!r} is not a numeric speaker id", line=n)
-                if fingers not in FINGERS:
-                    raise DatasetError(path, f"{role}_has_fingers {fingers!r}: expected finger_incl or "
-                                             f"finger_excl", line=n)
-                agents[role] = Agent(int(speaker), FINGERS[fingers])
-            if value["prefix"] in out:
-                raise DatasetError(path, f"prefix {value['prefix']} has a second row", line=n)
-            out[value["prefix"]] = agents
+    out: dict[str, dict[str, Agent]] = {}
+    for n, value in csv_records(path, METADATA_COLUMNS, "not GENEA 2023's metadata.csv"):
+        agents = {}
+        for role in ROLES:
+            speaker, fingers = value[f"{role}_id"], value[f"{role}_has_fingers"]
+            if not speaker.isdigit():
+                raise DatasetError(path, f"{role}_id {speaker!r} is not a numeric speaker id", line=n)
+            if fingers not in FINGERS:
+                raise DatasetError(path, f"{role}_has_fingers {fingers!r}: expected finger_incl or "
+                                         f"finger_excl", line=n)
+            agents[role] = Agent(int(speaker), FINGERS[fingers])
+        if value["prefix"] in out:
+            raise DatasetError(path, f"prefix {value['prefix']} has a second row", line=n)
+        out[value["prefix"]] = agents
     return out
 
 

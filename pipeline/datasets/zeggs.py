@@ -38,6 +38,7 @@ from pipeline.datasets.take import (
 from pipeline.errors import AudioError, BvhError, DatasetError
 from pipeline.formats.audio import load_audio
 from pipeline.formats.bvh import read_bvh
+from pipeline.formats.metadata_csv import csv_records
 from pipeline.formats.sources import Prepared, TakeSource, prepared, walk_files
 from pipeline.motion.joint_maps import BEAT as BEAT_JOINTS
 
@@ -65,30 +66,17 @@ class Capture:
 def read_info(path: Path) -> dict[str, Capture]:
     """anim_bvh stem -> its row, from ZEGGS' info.csv as published (header audio_filename, ..., style, ...,
     anim_bvh, validation; values may carry trailing spaces)."""
-    with open(path, newline="", encoding="utf-8-sig") as f:
-        reader = csv.reader(f)
-        header = [c.strip() for c in next(reader, [])]
-        missing = [c for c in INFO_COLUMNS if c not in header]
-        if missing:
-            raise DatasetError(path, f"not ZEGGS' info.csv: it has no {', '.join(missing)} column (expected "
-                                     f"{', '.join(INFO_COLUMNS)}; header: {','.join(header) or 'none'})")
-        at = {c: header.index(c) for c in INFO_COLUMNS}
-        out: dict[str, Capture] = {}
-        for n, row in enumerate(reader, start=2):
-            if not any(c.strip() for c in row):
-                continue
-            if len(row) <= max(at.values()):
-                raise DatasetError(path, f"expected {len(header)} fields, got {len(row)}", line=n)
-            value = {c: row[i].strip() for c, i in at.items()}
-            if not value["anim_bvh"] or not value["style"]:
-                raise DatasetError(path, f"a row without {'anim_bvh' if not value['anim_bvh'] else 'style'}", line=n)
-            if value["validation"].lower() not in TRUTH:
-                raise DatasetError(path, f"validation {value['validation']!r}: expected TRUE or FALSE", line=n)
-            anim = Path(value["anim_bvh"]).stem
-            if anim in out:
-                raise DatasetError(path, f"anim_bvh {value['anim_bvh']} has a second row (line {out[anim].line})",
-                                   line=n)
-            out[anim] = Capture(anim, value["audio_filename"], value["style"], TRUTH[value["validation"].lower()], n)
+    out: dict[str, Capture] = {}
+    for n, value in csv_records(path, INFO_COLUMNS, "not ZEGGS' info.csv"):
+        if not value["anim_bvh"] or not value["style"]:
+            raise DatasetError(path, f"a row without {'anim_bvh' if not value['anim_bvh'] else 'style'}", line=n)
+        if value["validation"].lower() not in TRUTH:
+            raise DatasetError(path, f"validation {value['validation']!r}: expected TRUE or FALSE", line=n)
+        anim = Path(value["anim_bvh"]).stem
+        if anim in out:
+            raise DatasetError(path, f"anim_bvh {value['anim_bvh']} has a second row (line {out[anim].line})",
+                               line=n)
+        out[anim] = Capture(anim, value["audio_filename"], value["style"], TRUTH[value["validation"].lower()], n)
     return out
 
 

@@ -64,39 +64,30 @@ def tie_classes(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return order, classes, same.any(axis=-1)
 
 
+def _sift_down(key: list[int], idx: list[int], b: int, i: int, n: int, item: int) -> None:
+    """Put `item` at a[i] of the 1-based max-heap a[1..n] (a[k] is idx[b + k]), moving larger children up."""
+    k, j = key[item], i << 1
+    while j <= n:
+        if j < n and key[idx[b + j]] < key[idx[b + j + 1]]:
+            j += 1
+        if k < key[idx[b + j]]:
+            idx[b + i] = idx[b + j]
+            i, j = j, j + j
+        else:
+            break
+    idx[b + i] = item
+
+
 def _aheapsort(key: list[int], idx: list[int], lo: int, n: int) -> None:
     """Heap-sort idx[lo:lo + n] by key, as aheapsort_double: a 1-based max-heap a[1..n] = idx[lo..lo+n-1]."""
     b = lo - 1  # a[k] is idx[b + k]
-    top = n >> 1
-    while top > 0:  # build: sift a[top] down, top = n // 2 .. 1
-        item = idx[b + top]
-        k = key[item]
-        i, j = top, top << 1
-        while j <= n:
-            if j < n and key[idx[b + j]] < key[idx[b + j + 1]]:
-                j += 1
-            if k < key[idx[b + j]]:
-                idx[b + i] = idx[b + j]
-                i, j = j, j + j
-            else:
-                break
-        idx[b + i] = item
-        top -= 1
+    for top in range(n >> 1, 0, -1):  # build: sift a[top] down, top = n // 2 .. 1
+        _sift_down(key, idx, b, top, n, idx[b + top])
     while n > 1:  # take the root to a[n], sift the old a[n] down from the root of a[1..n-1]
         item = idx[b + n]
-        k = key[item]
         idx[b + n] = idx[b + 1]
         n -= 1
-        i, j = 1, 2
-        while j <= n:
-            if j < n and key[idx[b + j]] < key[idx[b + j + 1]]:
-                j += 1
-            if k < key[idx[b + j]]:
-                idx[b + i] = idx[b + j]
-                i, j = j, j + j
-            else:
-                break
-        idx[b + i] = item
+        _sift_down(key, idx, b, 1, n, item)
 
 
 def _aquicksort(key: list[int]) -> list[int]:

@@ -245,9 +245,9 @@ def test_genea_reads_metadata_by_its_published_header(layouts, tmp_path):
 
 @pytest.mark.parametrize(("text", "message"), [
     ("trn_2023_v0_000,2,finger_incl,7,finger_incl\n",
-     ("expected the header prefix,main-agent_id,main-agent_has_fingers,interloctr_id,interloctr_has_fingers; it "
-      "has no prefix, main-agent_id, main-agent_has_fingers, interloctr_id, interloctr_has_fingers (header: "
-      "trn_2023_v0_000,2,finger_incl,7,finger_incl)")),
+     ("not GENEA 2023's metadata.csv: it has no prefix, main-agent_id, main-agent_has_fingers, interloctr_id, "
+      "interloctr_has_fingers column (expected prefix, main-agent_id, main-agent_has_fingers, interloctr_id, "
+      "interloctr_has_fingers; header: trn_2023_v0_000,2,finger_incl,7,finger_incl)")),
     (GENEA_METADATA_HEADER + "\ntrn_2023_v0_000,ID_2,finger_incl,7,finger_incl\n",
      ":2: main-agent_id 'ID_2' is not a numeric speaker id"),
     (GENEA_METADATA_HEADER + "\ntrn_2023_v0_000,2,finger_incl,7,yes\n",
