@@ -71,6 +71,7 @@ def test_map_dataset_with_workers_gives_the_tensors_it_gives_without(datasets):
         assert torch.equal(alone[name], workers[name]), name
 
 
+@pytest.mark.slow
 def test_a_dataset_pinned_to_a_snapshot_does_not_see_a_later_take(encoded_warehouse, tmp_path):
     _, wh, _, _ = encoded_warehouse
     shutil.copytree(wh.root, tmp_path / "wh")  # never write into the shared fixture
@@ -147,6 +148,7 @@ def test_a_float_index_is_refused(cached):
     assert int(ds[np.int64(2)]["window"]) == 2 and int(ds[torch.tensor(3)]["window"]) == 3
 
 
+@pytest.mark.slow
 def test_the_cache_is_keyed_atomic_and_rebuilt_when_deleted(encoded_warehouse, cached):
     _, wh, _, _ = encoded_warehouse
     ds, root = cached
@@ -167,6 +169,7 @@ def test_the_cache_is_keyed_atomic_and_rebuilt_when_deleted(encoded_warehouse, c
     assert WindowDataset(wh.root, fields=("poses",), stride=120, cache=False).cache is None
 
 
+@pytest.mark.slow
 def test_persistent_workers_get_each_epoch_of_a_cached_stream(encoded_warehouse, cached):
     _, wh, _, _ = encoded_warehouse
     _, root = cached

@@ -157,6 +157,7 @@ def beat2_warehouse(tmp_path_factory, prefect_harness):
     return root / "wh"
 
 
+@pytest.mark.slow
 def test_a_beat2_export_failing_after_one_take_leaves_the_old_folder(beat2_warehouse, tmp_path, monkeypatch):
     from pipeline.formats.exports import Beat2Writer
 
@@ -175,6 +176,7 @@ def test_a_beat2_export_failing_after_one_take_leaves_the_old_folder(beat2_wareh
     assert sorted(listing(out / "wave16k")) == ["2_scott_0_1_1.wav", "2_scott_0_2_2.wav"]  # old.wav is gone
 
 
+@pytest.mark.slow
 def test_export_refuses_an_out_that_holds_the_warehouse(beat2_warehouse, capsys):
     before = sorted(listing(beat2_warehouse))
     assert main(["export", "--warehouse", str(beat2_warehouse), "--format", "beat2", "--out",
@@ -227,6 +229,7 @@ def _generations(wh: Path) -> int:
     return query(Warehouse(wh), "SELECT count(*) AS n FROM generations").to_pylist()[0]["n"]
 
 
+@pytest.mark.slow
 def test_generate_with_a_preview_that_fails_leaves_the_whole_bvh_and_no_video(searchable, tmp_path, monkeypatch,
                                                                                capsys):
     from pipeline.formats.bvh import read_bvh

@@ -1,6 +1,8 @@
 """train, encode, generate and evaluate through the command line, on copies of the small encoded warehouse."""
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import re
@@ -43,9 +45,13 @@ def _copy(encoded_warehouse, tmp_path_factory, name: str):
 
 @pytest.fixture(scope="module")
 def trained(encoded_warehouse, tmp_path_factory):
-    """A copy of the warehouse with one more gesture encoder, trained through `gesturedb train`."""
+    """A copy of the warehouse with one more gesture encoder, trained through `gesturedb train`: the warehouse,
+    the source folder, the fixture's encoder ids, and what the command returned and printed."""
     root, wh = _copy(encoded_warehouse, tmp_path_factory, "cli_train")
-    return root, wh, encoded_warehouse[2]
+    with contextlib.redirect_stdout(io.StringIO()) as out:
+        code = main(["train", "--warehouse", str(wh), "--kind", "gesture", "--steps", "2", "--seed", "3", "--quiet",
+                     "--option", "encode_scope=take"])
+    return root, wh, encoded_warehouse[2], code, out.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -54,13 +60,12 @@ def searchable(encoded_warehouse, tmp_path_factory):
     return _copy(encoded_warehouse, tmp_path_factory, "cli_generate")
 
 
+@pytest.mark.slow
 def test_train_prints_the_new_encoder_and_records_it(trained, capsys):
-    root, wh, fixture_ids = trained
+    root, wh, fixture_ids, code, printed = trained
     takes = source_takes(root)
-    capsys.readouterr()
-    assert main(["train", "--warehouse", str(wh), "--kind", "gesture", "--steps", "2", "--seed", "3", "--quiet",
-                 "--option", "encode_scope=take"]) == 0
-    out = capsys.readouterr().out.splitlines()
+    assert code == 0
+    out = printed.splitlines()
     assert len(out) == 1 and re.fullmatch(r"gesture\tvq-[0-9a-f]{12}", out[0]), out
     new_id = out[0].split("\t")[1]
     assert new_id != fixture_ids["gesture"]  # another seed and step count: another content hash
@@ -76,8 +81,9 @@ def test_train_prints_the_new_encoder_and_records_it(trained, capsys):
     assert (wh / row["checkpoint"]).is_file()
 
 
-def test_train_refuses_options_it_cannot_apply(trained, capsys):
-    _, wh, _ = trained
+def test_train_refuses_options_it_cannot_apply(encoded_warehouse, tmp_path, capsys):
+    wh = tmp_path / "wh"  # a copy: a refusal that did not refuse would train into it
+    shutil.copytree(encoded_warehouse[0] / "wh", wh)
     capsys.readouterr()
     assert main(["train", "--warehouse", str(wh), "--option", "encode_scope=take", "--quiet"]) == 2
     assert "one --kind" in capsys.readouterr().err
@@ -88,10 +94,12 @@ def test_train_refuses_options_it_cannot_apply(trained, capsys):
     assert "expected a bool" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_encode_writes_codes_of_the_newest_encoder_once(trained, capsys):
-    root, wh, fixture_ids = trained
+    root, wh, fixture_ids, _, printed = trained
     newest, = sql_json(wh, "SELECT encoder_id FROM encoders WHERE kind = 'gesture_vqvae' "
                            f"AND encoder_id <> '{fixture_ids['gesture']}'", capsys)
+    assert newest["encoder_id"] == printed.split()[-1]  # the one the fixture's `gesturedb train` made
     assert main(["encode", "--warehouse", str(wh), "--kind", "gesture", "--workers", "2", "--quiet"]) == 0
     query = (f"SELECT take_id, count(*) AS n FROM gesture_codes WHERE encoder_id = '{newest['encoder_id']}' "
              "GROUP BY take_id ORDER BY take_id")
@@ -105,6 +113,7 @@ def test_encode_writes_codes_of_the_newest_encoder_once(trained, capsys):
     assert {r["take_id"]: r["n"] for r in sql_json(wh, query, capsys)} == counts
 
 
+@pytest.mark.slow
 def test_generate_writes_a_60_fps_bvh_of_the_speech_length_and_a_gif(searchable, tmp_path, capsys):
     import soundfile as sf
     from PIL import Image
@@ -134,6 +143,7 @@ def test_generate_writes_a_60_fps_bvh_of_the_speech_length_and_a_gif(searchable,
     assert row["query_duration_s"] == pytest.approx(info.frames / info.samplerate)
 
 
+@pytest.mark.slow
 def test_evaluate_prints_table_3_and_writes_evaluations(searchable, capsys):
     root, wh = searchable
     takes = source_takes(root)

@@ -7,10 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 TAKES, SECONDS, STEPS = 2, 8.0, 1  # the CLI's smallest demo: 2 takes of 8 s; one training step per encoder
 
 
+@pytest.mark.slow
 def test_a_small_demo_runs_the_whole_pipeline(tmp_path, prefect_harness):
     import soundfile as sf
     from prefect.settings import PREFECT_API_URL

@@ -1,4 +1,8 @@
-"""Bad arguments: every command refuses them before any flow starts, in one line on stderr, exit 2."""
+"""Bad arguments: every command refuses them before any flow starts, in one line on stderr, exit 2.
+
+Every case runs in-process through `gesturedb.cli.main` (what the console script calls); a few also run as real
+`gesturedb` processes, for the exit status and the whole stderr of a process as a user starts it.
+"""
 from __future__ import annotations
 
 import logging
@@ -20,6 +24,16 @@ def gesturedb(*argv: str, timeout: float = 120) -> subprocess.CompletedProcess:
     """The real command in a fresh process, as a user runs it."""
     return subprocess.run([sys.executable, "-m", "gesturedb.cli", *argv], capture_output=True, text=True,
                           timeout=timeout, env=ENV, cwd=REPO)
+
+
+def gesturedb_timed_imports(*argv: str) -> tuple[subprocess.CompletedProcess, set[str]]:
+    """`gesturedb(*argv)` with Python's import timings on: the result (stderr without them) and the top-level
+    packages the process imported."""
+    proc = subprocess.run([sys.executable, "-m", "gesturedb.cli", *argv], capture_output=True, text=True,
+                          timeout=120, env={**ENV, "PYTHONPROFILEIMPORTTIME": "1"}, cwd=REPO, check=False)
+    timings = [line for line in proc.stderr.splitlines() if line.startswith("import time:")]
+    proc.stderr = "".join(f"{line}\n" for line in proc.stderr.splitlines() if not line.startswith("import time:"))
+    return proc, {line.split("|")[-1].strip().split(".")[0] for line in timings[1:]}
 
 
 @pytest.fixture(scope="module")
@@ -92,26 +106,70 @@ CASES = [
 ]
 
 
-@pytest.fixture(scope="module")
-def refusals(places) -> list[subprocess.CompletedProcess]:
-    """Every case's command, run as fresh processes a few at a time (each is mostly Python starting up)."""
-    with ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2)) as pool:
-        return list(pool.map(lambda case: gesturedb(*[a.format(**places) for a in case[1]]), CASES))
+def _argv(case: int, places: dict[str, str]) -> list[str]:
+    return [a.format(**places) for a in CASES[case][1]]
 
 
-@pytest.mark.parametrize("case", range(len(CASES)), ids=[f"{c[0].replace(' ', '-')}-{i}" for i, c in enumerate(CASES)])
-def test_a_bad_argument_is_one_line_on_stderr(places, refusals, case):
+def _check_refusal(case: int, places: dict[str, str], code: int, out: str, err: str) -> None:
+    """Exit 2, one line on stderr naming the command and what the case says, no traceback, nothing created."""
     command, _, names = CASES[case]
-    out = refusals[case]
-    assert out.returncode == 2, out
-    lines = out.stderr.splitlines()
-    assert len(lines) == 1, out.stderr
+    assert code == 2, (code, out, err)
+    lines = err.splitlines()
+    assert len(lines) == 1, err
     assert lines[0].startswith(f"gesturedb {command}: "), lines[0]
     for name in names:
         assert name.format(**places) in lines[0], lines[0]
-    assert "Traceback" not in out.stdout + out.stderr
+    assert "Traceback" not in out + err
     # refused before any flow ran: nothing was created where the ingest would have written
     assert not (Path(places["tmp"]) / "wh").exists() and not (Path(places["tmp"]) / "demo").exists()
+
+
+CASE_IDS = [f"{c[0].replace(' ', '-')}-{i}" for i, c in enumerate(CASES)]
+
+
+@pytest.mark.parametrize("case", range(len(CASES)), ids=CASE_IDS)
+def test_a_bad_argument_is_one_line_on_stderr(places, case, capfd):
+    """Every case in-process, through the console script's entry point (`gesturedb.cli.main`).
+
+    capfd, not capsys: a line written to the process's stderr by anything (a logging handler holding the
+    real stream, a library printing at the C level) counts against the one line too."""
+    from gesturedb.cli import main
+
+    capfd.readouterr()
+    code = main(_argv(case, places))
+    out, err = capfd.readouterr()
+    _check_refusal(case, places, code, out, err)
+
+
+# The few cases that need a real process, as a user runs the console script: its exit status, and stderr as a
+# whole (whatever Python, Prefect or torch might print when they load, or at exit). One refused before anything
+# heavy loads (ingest: a missing source folder, without Prefect or torch), one refused after reading the encoded
+# warehouse's catalog (generate: a speaker it has no takes of), one refused with torch loaded (evaluate: a
+# speaker with no test takes); `--debug` below is the fourth process.
+PROCESS_CASES = [0, 16, 19]
+
+
+@pytest.fixture(scope="module")
+def refusals(places) -> dict[int, tuple[subprocess.CompletedProcess, set[str]]]:
+    """The PROCESS_CASES' commands, run as fresh processes side by side (each is mostly Python starting up)."""
+    with ThreadPoolExecutor(max_workers=len(PROCESS_CASES)) as pool:
+        runs = pool.map(lambda case: gesturedb_timed_imports(*_argv(case, places)), PROCESS_CASES)
+        return dict(zip(PROCESS_CASES, runs))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", PROCESS_CASES, ids=[CASE_IDS[i] for i in PROCESS_CASES])
+def test_a_bad_argument_is_one_line_on_stderr_of_a_real_process(places, refusals, case):
+    out, packages = refusals[case]
+    _check_refusal(case, places, out.returncode, out.stdout, out.stderr)
+    assert packages  # the import timings were read
+    if CASES[case][0] == "ingest":  # a source folder that is not there: refused before the flow machinery loads
+        assert not packages & {"prefect", "torch", "librosa", "sentence_transformers"}, packages
+
+
+def test_the_process_cases_are_what_their_comment_says():
+    assert [CASES[i][0] for i in PROCESS_CASES] == ["ingest", "generate", "evaluate"]
+    assert "99" in CASES[16][1] and "77" in CASES[19][1]
 
 
 def test_debug_shows_the_traceback(places):

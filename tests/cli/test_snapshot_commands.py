@@ -9,6 +9,9 @@ import pytest
 from gesturedb.cli import main
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
 
+# two ingests through the command, then maintain: seconds for the few tests here, the slow tier
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def two_ingests(tmp_path_factory, prefect_harness):
@@ -58,6 +61,7 @@ def test_a_snapshot_that_does_not_exist_is_one_clear_line(two_ingests, capsys):
     assert err.startswith("gesturedb sql: snapshot 100000 is not in the warehouse") and "\n" not in err
 
 
+@pytest.mark.slow
 def test_maintain_expires_old_snapshots_and_keeps_the_data(two_ingests, capsys):
     wh = str(two_ingests)
     before = _json(capsys, ["snapshots", "--warehouse", wh, "--format", "json"])

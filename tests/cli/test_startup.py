@@ -93,6 +93,7 @@ def _snapshot_ids(wh: Path) -> list[int]:
         store.close()
 
 
+@pytest.mark.slow
 def test_a_no_op_reingest_is_settled_in_a_second_without_prefect(ingested):
     before = _snapshot_ids(ingested / "wh")
     argv = ["ingest", str(ingested / "src"), "--warehouse", str(ingested / "wh")]

@@ -32,6 +32,9 @@ from warehouse.catalog import query
 from warehouse.store import Warehouse
 
 # BEAT2's upper body in SMPL-X names, in the joint map's order (Spine .. LeftHand without Spine3 and Neck1)
+# a small corpus of each layout ingested through the command, one per dataset: the slow tier
+pytestmark = pytest.mark.slow
+
 SMPLX_UPPER = ("spine1", "spine2", "spine3", "neck", "head", "right_collar", "right_shoulder", "right_elbow",
                "right_wrist", "left_collar", "left_shoulder", "left_elbow", "left_wrist")
 GENEA_PREFIXES = (("trn", "trn_2023_v0_000", 5.0), ("val", "val_2023_v0_000", 4.0), ("tst", "tst_2023_v0_000", 3.0))
@@ -92,6 +95,7 @@ def test_beat2_poses_are_the_archives_rotations_at_60_fps(beat2):
         np.testing.assert_allclose(got[1::2, j], half, atol=2e-5)
 
 
+@pytest.mark.slow
 def test_beat2_with_an_smplx_model_has_bone_lengths(tmp_path, prefect_harness):
     base = write_beat2(tmp_path / "src", takes=(("2_scott_0_1_1", 2.0, "train"),))
     archive = base / "smplxflame_30" / "2_scott_0_1_1.npz"

@@ -264,6 +264,7 @@ def test_loss_falls(trained):
         assert int(bn.num_batches_tracked) == FAST.steps and not torch.allclose(bn.running_var, torch.ones(1))
 
 
+@pytest.mark.slow
 def test_training_is_deterministic(takes):
     cfg = dataclasses.replace(FAST, steps=3)
     rng_before = torch.get_rng_state()
@@ -299,6 +300,7 @@ def test_encode_shapes_and_edges(trained):
 
 
 @pytest.mark.parametrize("method", ["sliding", "fft", "direct"])
+@pytest.mark.slow
 def test_batched_matches_naive(trained, method):
     take = make_take(100, 11)
     naive = encode_phase_naive(trained, take)

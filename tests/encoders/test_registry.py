@@ -108,6 +108,7 @@ ENERGY = EncoderKind(name="audio_units_energy", group="audio", id_prefix="nrg", 
                      encode=lambda edges, item, config: {"audio_units": _energy_units(item.audio, edges)})
 
 
+@pytest.mark.slow
 def test_a_new_kind_trains_and_encodes_through_the_unchanged_flows(tmp_path, prefect_harness, monkeypatch):
     from flows.encode import run_encode
     from flows.ingest import run_ingest

@@ -31,6 +31,7 @@ def _takes(n_frames=(120, 80), seed=0):
 # ---------------------------------------------------------------- VQ-VAE schedule
 
 
+@pytest.mark.slow
 def test_multistep_lr_drops_tenfold_after_each_milestone():
     trained = train_vqvae(_takes(), apply_options(TINY_VQ, {"lr_milestones": "3,7"}))
     lr = trained.history["lr"]
@@ -39,6 +40,7 @@ def test_multistep_lr_drops_tenfold_after_each_milestone():
     assert trained.metrics["final_lr"] == pytest.approx(1e-4, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_epochs_count_passes_over_the_windows_and_milestones_count_epochs():
     takes = _takes()  # windows of 16 at stride 8: (120-16)//8+1 = 14 and (80-16)//8+1 = 9, 23 in all
     assert len(window_batches(takes, 16, 8)) == 23 and steps_per_epoch(23, 4) == 5  # drop_last: 23 // 4
@@ -48,6 +50,7 @@ def test_epochs_count_passes_over_the_windows_and_milestones_count_epochs():
     assert trained.history["lr"] == pytest.approx([1e-2] * 5 + [1e-3] * 5 + [1e-4] * 5, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_default_schedule_is_constant():
     trained = train_vqvae(_takes(), TINY_VQ)
     assert set(trained.history["lr"]) == {1e-2}

@@ -102,6 +102,7 @@ def trained():
         torch.set_num_threads(threads)
 
 
+@pytest.mark.slow
 def test_a_tiny_run_lowers_the_loss_and_uses_many_units(trained):
     loss = np.asarray(trained.history["loss"])
     assert loss[-10:].mean() < 0.95 * loss[:10].mean()
@@ -120,6 +121,7 @@ def _tones(seconds: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return (0.3 * x + 0.01 * rng.standard_normal(x.size)).astype(np.float32), which
 
 
+@pytest.mark.slow
 def test_context_prediction_learns_and_its_units_tell_the_tones_apart():
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -142,6 +144,7 @@ def test_context_prediction_learns_and_its_units_tell_the_tones_apart():
         assert scores.mutual_information_bits - scores.chance_mi_bits > 0.4, scores
 
 
+@pytest.mark.slow
 def test_trained_weights_have_fairseq_keys_and_round_trip_to_identical_units(trained, tmp_path):
     state = trained.model.to_state()
     expected = {k: v for k, v in official_shapes("gumbel", channels=32, vq_depth=1).items()

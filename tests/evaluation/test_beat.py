@@ -64,6 +64,7 @@ def _by_hand(onsets: np.ndarray, beats: np.ndarray, sigma: float = 0.3) -> float
     return float(np.mean(np.exp(-d ** 2 / (2 * sigma ** 2))))
 
 
+@pytest.mark.slow
 def test_protocol_beat_align_skips_the_first_and_last_two_seconds():
     p = _swinging(0.5, joints=14)
     # clicks on the beats at 2.5 and 3.5 s, plus one at 1.0 and one at 5.0 s, between beats, in the trimmed parts

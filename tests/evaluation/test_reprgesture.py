@@ -72,6 +72,7 @@ def test_motion_beats_at_speed_minima():
     assert motion_beats(p, FPS) == pytest.approx([0.5, 1.5, 2.5, 3.5])
 
 
+@pytest.mark.slow
 def test_audio_beats_on_click_track():
     times = np.array([0.5, 1.1, 1.75, 2.4, 3.05, 3.6])
     beats = audio_beats(click_track(times, 4.0), sr=16000, fps=FPS)

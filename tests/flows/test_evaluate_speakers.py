@@ -1,10 +1,13 @@
 """evaluate over several speakers when one of them has nothing to search: that speaker is skipped, not fatal."""
 from __future__ import annotations
 
+import pytest
+
 from flows.evaluate import run_evaluate
 from warehouse.catalog import query
 
 
+@pytest.mark.slow
 def test_a_speaker_without_database_windows_is_skipped_and_the_others_scored(encoded_warehouse, capsys):
     _, wh, _, _ = encoded_warehouse
     # database split test: speaker 2 has its 9 s test take (two windows), speaker 10 has no test take at all

@@ -98,6 +98,7 @@ def test_masks_and_substitution(held_out):
     assert (swapped.result.codes[changed] == (code + 1) % 256).all()
 
 
+@pytest.mark.slow
 def test_a_database_without_the_encoders_output_is_refused(held_out, tmp_path):
     import shutil
 
@@ -137,6 +138,7 @@ def _latest_evaluation(wh) -> list[dict]:
                   "ORDER BY created_at DESC LIMIT 1) ORDER BY protocol, method")
 
 
+@pytest.mark.slow
 def test_evaluate_scores_every_protocol_and_stores_its_parameters(held_out, capsys):
     import json
 
@@ -200,6 +202,7 @@ def test_evaluate_scores_every_protocol_and_stores_its_parameters(held_out, caps
     assert "L1div (m)" in out and "qpgesture[small] " in out
 
 
+@pytest.mark.slow
 def test_an_older_evaluations_table_gets_the_new_columns(held_out, tmp_path):
     import shutil
 
@@ -231,6 +234,7 @@ def test_an_older_evaluations_table_gets_the_new_columns(held_out, tmp_path):
     assert versions["evaluations"] == 3
 
 
+@pytest.mark.slow
 def test_fast_search_equals_the_reference_on_the_demo_database(held_out):
     from flows.generate import QueryEncoders, query_from_speech
     from pipeline.formats.audio import load_audio

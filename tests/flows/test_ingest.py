@@ -141,6 +141,7 @@ def _snapshot_messages(wh) -> dict[int, str | None]:
     return {r["snapshot_id"]: r["commit_message"] for r in rows}
 
 
+@pytest.mark.slow
 def test_rerun_does_nothing_and_a_changed_source_replaces_its_take(ingested, tmp_path):
     root, _, _ = ingested
     src, whdir = tmp_path / "src", tmp_path / "wh"
@@ -202,6 +203,7 @@ def test_rerun_does_nothing_and_a_changed_source_replaces_its_take(ingested, tmp
     assert old_words == old_spoken
 
 
+@pytest.mark.slow
 def test_real_beat_audio_and_textgrids_with_the_beat_layout_bvh(shared_file, tmp_path, prefect_harness):
     src = tmp_path / "src" / "2"
     src.mkdir(parents=True)

@@ -12,6 +12,9 @@ from pipeline.demo.corpus import DemoTake, write_demo_corpus
 from warehouse.catalog import query
 from warehouse.store import Warehouse
 
+# one corpus of a dozen takes ingested twice (and a 28 s MP3) for every test here: the slow tier
+pytestmark = pytest.mark.slow
+
 SHARED_MP3 = "fixtures/beat/quirks/2_scott_0_103_103_28s.wav"
 
 GOOD = ("2_scott_0_9_9", "10_kieks_0_9_9")

@@ -29,6 +29,7 @@ def _prepared(root):
     return out
 
 
+@pytest.mark.slow
 def test_a_group_of_takes_is_one_snapshot_holding_every_take(tmp_path):
     from flows.ingest import GroupCommit
     from warehouse.store import Warehouse
@@ -62,6 +63,7 @@ def test_a_group_of_takes_is_one_snapshot_holding_every_take(tmp_path):
     assert con.execute("SELECT count(*) FROM takes").fetchone()[0] == 3
 
 
+@pytest.mark.slow
 def test_a_take_whose_rows_cannot_commit_fails_alone(tmp_path):
     from flows.ingest import GroupCommit
     from warehouse.store import Warehouse
@@ -133,6 +135,7 @@ def test_stat_records_hold_a_hash_only_for_files_older_than_the_racy_window(tmp_
         assert rec[role][3] == (None if racy else hashes[role])
 
 
+@pytest.mark.slow
 def test_groups_start_at_one_take_and_double(tmp_path):
     from flows.ingest import GroupCommit
     from warehouse.store import Warehouse

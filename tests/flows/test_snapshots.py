@@ -22,6 +22,8 @@ from warehouse.models import find_encoder
 from warehouse.store import Warehouse
 
 ROOT = Path(__file__).resolve().parents[2]
+# training at snapshots, a reader beside an ingest process, maintenance: seconds each, the slow tier
+pytestmark = pytest.mark.slow
 TAKES = (DemoTake("2_scott_0_9_9", 2, 8.0, 1), DemoTake("2_scott_0_10_10", 2, 8.0, 2))
 
 

@@ -119,6 +119,7 @@ def _derived_rows(wh, take_id):
                             f"FROM {t} WHERE take_id = '{take_id}'")[0].values()) for t in DERIVED_TABLES}
 
 
+@pytest.mark.slow
 def test_encode_twice_does_nothing_and_follows_a_reingest(encoded, tmp_path):
     root, _, _, _ = encoded
     shutil.copytree(root / "wh", tmp_path / "wh")
@@ -192,6 +193,7 @@ def test_stats_cli_prints_and_plots(encoded, tmp_path, capsys):
     assert main(["stats", "usage", "--warehouse", str(wh.root)]) == 0
 
 
+@pytest.mark.slow
 def test_two_encoder_versions_live_side_by_side(encoded, tmp_path):
     root, _, _, _ = encoded
     shutil.copytree(root / "wh", tmp_path / "wh")

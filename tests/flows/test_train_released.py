@@ -26,6 +26,7 @@ def _rows(wh: Warehouse, sql: str) -> list[dict]:
     return query(wh, sql).to_pylist()
 
 
+@pytest.mark.slow
 def test_ingest_recipe_qpgesture_keeps_state_0_takes_with_the_name_rule_splits(tmp_path, prefect_harness, capsys):
     write_demo_corpus(tmp_path / "src", RECIPE_TAKES)
     assert main(["ingest", str(tmp_path / "src"), "--warehouse", str(tmp_path / "wh"), "--recipe", "qpgesture",
@@ -69,6 +70,7 @@ def released(encoded_warehouse, tmp_path_factory):
 
 
 @pytest.mark.parametrize("group, config_type, steps", [("gesture", VQVAEConfig, 5), ("phase", PAEConfig, 7)])
+@pytest.mark.slow
 def test_train_released_records_every_released_field(released, group, config_type, steps):
     record = find_encoder(released, group)
     expected = config_type.released_options("small", steps)
@@ -80,6 +82,7 @@ def test_train_released_records_every_released_field(released, group, config_typ
     assert json.loads(run["parameters_json"])["released"] is True
 
 
+@pytest.mark.slow
 def test_the_released_normaliser_is_every_takes_mean_and_std(released):
     frames = np.concatenate(all_poses(released)).astype(np.float64)
     assert len(frames) == find_encoder(released, "gesture").metrics["normalizer_frames"]
@@ -91,6 +94,7 @@ def test_the_released_normaliser_is_every_takes_mean_and_std(released):
         np.testing.assert_allclose(model.std, np.maximum(frames.std(0), 0.01), rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_demo_released_says_what_a_cpu_could_not_match(released):
     from flows.demo import released_gaps
     from warehouse.models import list_encoders
@@ -104,6 +108,7 @@ def test_demo_released_says_what_a_cpu_could_not_match(released):
     assert not any("paraphrase" in line for line in released_gaps(released.root, encoders, "/some/folder"))
 
 
+@pytest.mark.slow
 def test_demo_released_names_its_takes_for_the_name_rule(tmp_path, prefect_harness):
     from flows.demo import demo_takes, run_demo
 
@@ -114,6 +119,7 @@ def test_demo_released_names_its_takes_for_the_name_rule(tmp_path, prefect_harne
     assert splits == {"2_scott_0_103_103": "test", "2_scott_0_9_9": "train"}  # the conversation take left out
 
 
+@pytest.mark.slow
 def test_train_released_at_the_paper_profile_is_profile_released(released, capsys):
     # the paper profile's preset, with sizes cut down by --option so that it trains in a second on a CPU
     tiny = ["n_codes=8", "code_dim=8", "width=8", "batch_size=4", "epochs=0"]

@@ -124,8 +124,8 @@ def _every_kth_frame(text: str, n: int) -> tuple[str, np.ndarray]:
 @pytest.mark.parametrize("relpath", [
     "fixtures/bvh-other/131_01.bvh",  # CMU: ZYX and ZXY joints in one file, mixed CRLF/LF
     "fixtures/bvh-other/test_mocapbank.bvh",
-    "fixtures/bvh-other/test_freebvh.bvh",  # mixamo names with colons
-    BEAT,  # the real BEAT speaker-2 skeleton, XYZ rotations
+    pytest.param("fixtures/bvh-other/test_freebvh.bvh", marks=pytest.mark.slow),  # mixamo names with colons
+    pytest.param(BEAT, marks=pytest.mark.slow),  # the real BEAT speaker-2 skeleton, XYZ rotations (seconds each)
 ])
 def test_world_positions_match_bvhtoolbox(shared_file, relpath):
     path = shared_file(relpath)

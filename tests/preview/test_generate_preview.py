@@ -16,6 +16,7 @@ from pipeline.contract import FPS
 from tests.preview.test_preview import check_lengths, dark, decode
 
 
+@pytest.mark.slow
 def test_generate_writes_an_mp4_preview_of_its_bvh_with_the_query_speech(encoded_warehouse, tmp_path, capsys):
     from pipeline.formats.bvh import read_bvh
 

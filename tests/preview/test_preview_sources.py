@@ -163,6 +163,7 @@ def _cli(*args: str):
                           timeout=120, check=False)
 
 
+@pytest.mark.slow
 def test_what_preview_cannot_draw_is_refused_in_one_line_that_says_what_it_reads(tmp_path):
     """Real processes: the exit code and the one line are what a shell sees."""
     from pipeline.datasets.beat2 import smplx_to_bvh

@@ -68,6 +68,7 @@ def test_modes_match_reference(db, query, mode):
     assert set(result.step_choice) <= {"audio", "text", "first", "random"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [3, 4])
 def test_other_databases_match_reference(seed):
     db = synthetic_database(9 + seed, n_codes=40 + 8 * seed, seed=seed)
@@ -77,6 +78,7 @@ def test_other_databases_match_reference(seed):
     both(db, query, SearchOptions(rarity_weight=0.5, step_codes=3))
 
 
+@pytest.mark.slow
 def test_tie_heavy_database_matches_reference():
     db = tie_heavy_database()
     query = synthetic_query(6.0, seed=9)
@@ -126,6 +128,7 @@ def test_tiny_query_without_codes(db):
     assert result.codes.shape == (0,) and result.step_choice.shape == (0,)
 
 
+@pytest.mark.slow
 def test_silence(db):
     query = synthetic_query(8.0, seed=4)
     silent = dataclasses.replace(query, audio_units=np.zeros_like(query.audio_units))

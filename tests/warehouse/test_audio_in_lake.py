@@ -43,6 +43,7 @@ def _copy(ingested, tmp_path, name="moved"):
     return Warehouse(tmp_path / name)
 
 
+@pytest.mark.slow
 def test_stored_samples_are_the_source_pcm_exactly(ingested):
     from warehouse.audio import take_samples
     from warehouse.store import Warehouse
@@ -119,6 +120,7 @@ def test_train_at_a_snapshot_ignores_a_changed_source_wav(ingested, tmp_path):
     assert now != first  # trained on the new audio, it is another encoder
 
 
+@pytest.mark.slow
 def test_a_take_without_stored_audio_says_how_to_store_it_and_ingest_fills_it(ingested, tmp_path):
     import pyarrow as pa
 
@@ -142,6 +144,7 @@ def test_a_take_without_stored_audio_says_how_to_store_it_and_ingest_fills_it(in
     assert run_ingest(root / "src", wh.root, workers=1, quiet=True).count("skipped") == len(TAKES_SPEC)
 
 
+@pytest.mark.slow
 def test_range_reads_cross_chunk_edges_and_pad_past_the_end(ingested):
     from warehouse.audio import range_samples
     from warehouse.store import Warehouse

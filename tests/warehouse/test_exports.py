@@ -102,6 +102,7 @@ def test_npz_test_split_holds_the_warehouse_rows_and_the_source_audio(encoded_wa
         assert {g: z[f"{g}_encoder_id"].item() for g in NEWEST} == ids
 
 
+@pytest.mark.slow
 def test_h5_holds_what_the_npz_files_hold_for_every_split_range_of_the_chosen_speaker(encoded_warehouse, tmp_path):
     _, wh, _, _ = encoded_warehouse
     h5, folder = tmp_path / "speaker2.h5", tmp_path / "npz"
@@ -184,6 +185,7 @@ def beat2_round_trip(tmp_path_factory, prefect_harness):
     return root, Warehouse(root / "wh"), Warehouse(root / "again")
 
 
+@pytest.mark.slow
 def test_beat2_export_ingests_back_to_the_same_poses_words_and_splits(beat2_round_trip):
     _, wh, again = beat2_round_trip
     for sql in ("SELECT take_id, split, start_s, end_s FROM splits ORDER BY 1",
@@ -196,6 +198,7 @@ def test_beat2_export_ingests_back_to_the_same_poses_words_and_splits(beat2_roun
     np.testing.assert_allclose([r["rotmat"] for r in second], [r["rotmat"] for r in first], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_beat2_archives_hold_the_mapped_rotations_and_the_reference_pose(beat2_round_trip):
     root, wh, _ = beat2_round_trip
     with open(root / "out" / "train_test_split.csv", newline="") as f:
@@ -220,6 +223,7 @@ def test_beat2_archives_hold_the_mapped_rotations_and_the_reference_pose(beat2_r
     assert info.samplerate == 16000 and info.subtype == "PCM_16" and info.frames == -(-n * 16000 // 60)
 
 
+@pytest.mark.slow
 def test_beat2_at_30_fps_keeps_every_second_frame(beat2_round_trip, tmp_path):
     root, wh, _ = beat2_round_trip
     out = tmp_path / "b30"
@@ -233,6 +237,7 @@ def test_beat2_at_30_fps_keeps_every_second_frame(beat2_round_trip, tmp_path):
         assert list(csv.DictReader(f)) == [{"id": "2_scott_0_2_2", "type": "test"}]
 
 
+@pytest.mark.slow
 def test_an_export_at_a_snapshot_holds_the_takes_committed_by_then(beat2_round_trip, tmp_path, capsys):
     from warehouse.lake import snapshots
 

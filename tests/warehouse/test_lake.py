@@ -81,6 +81,7 @@ def _result(proc: subprocess.Popen) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_two_processes_commit_into_one_sqlite_catalog_and_a_reader_never_blocks_them(tmp_path):
     root = str(tmp_path / "wh")
     connect_lake(LakeLocation.local(root), create=True).close()

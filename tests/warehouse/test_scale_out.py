@@ -13,6 +13,10 @@ import sys
 from pathlib import Path
 
 import duckdb
+import pytest
+
+# every test here starts servers or worker processes (PostgreSQL, S3, Dask): the slow tier
+pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
 TAKES, SECONDS, STEPS = 2, 8.0, 1  # the CLI's smallest demo: 2 takes of 8 s; one training step per encoder

@@ -17,6 +17,9 @@ from warehouse.catalog import query
 from warehouse.rows import error_table
 from warehouse.store import Warehouse
 
+# a synthetic lake of two speakers built, copied and re-encoded: seconds per test, the slow tier
+pytestmark = pytest.mark.slow
+
 DB_ARRAYS = ("codes", "audio_units", "text", "phase", "take_ids", "start_s", "signatures", "code_frequency")
 LOADED_ARRAYS = ("window_take", "window_index", "window_emotion")
 

@@ -104,6 +104,7 @@ def _contents(wh, table) -> list[dict]:
     return query(wh, f'SELECT {cols} FROM "{table}"{where} ORDER BY ALL').to_pylist()
 
 
+@pytest.mark.slow
 def test_commit_replaces_a_take_whole_and_adds_no_duplicates(tmp_path):
     wh = Warehouse(tmp_path / "wh")
     first = wh.commit_take(2, SCOTT, "aaaa", _take_tables(SCOTT, "aaaa", 5, annotated=True))
@@ -145,6 +146,7 @@ def _skeleton_rows(skeleton_id, take_id, reference):
                                for j, name in enumerate(("Hips", "Spine"))])
 
 
+@pytest.mark.slow
 def test_a_skeletons_reference_frame_does_not_depend_on_ingest_order(tmp_path):
     # Two takes share one hierarchy but would give different reference frames; whichever order they are
     # committed in, the stored frame is the smallest take id's (2_scott_0_1_1 < 2_scott_0_2_2).
@@ -166,6 +168,7 @@ def test_a_skeletons_reference_frame_does_not_depend_on_ingest_order(tmp_path):
     assert query(wh, "SELECT DISTINCT reference_values FROM skeletons").column(0).to_pylist() == [[7.0] * 3]
 
 
+@pytest.mark.slow
 def test_a_commit_that_fails_midway_changes_nothing(tmp_path):
     wh = Warehouse(tmp_path / "wh")
     wh.commit_take(2, SCOTT, "old1", _take_tables(SCOTT, "old1", 4))
@@ -218,6 +221,7 @@ def _wait_for_lines(proc: subprocess.Popen, n: int, timeout: float) -> None:
         seen += chunk
 
 
+@pytest.mark.slow
 def test_killed_commits_leave_only_whole_takes_and_a_rerun_completes_the_warehouse(tmp_path, prefect_harness):
     from flows.ingest import run_ingest
 
@@ -264,6 +268,7 @@ def test_killed_commits_leave_only_whole_takes_and_a_rerun_completes_the_warehou
         assert len(got) == len(expected) > 0 and got == expected, (table, seed)
 
 
+@pytest.mark.slow
 def test_commit_refuses_a_table_that_does_not_match_its_schema(tmp_path):
     wh = Warehouse(tmp_path / "wh")
     tables = _take_tables(SCOTT, "x", 1)
@@ -299,6 +304,7 @@ def _duckdb_type(t: pa.DataType) -> str:
     return _DUCKDB_TYPES[t]
 
 
+@pytest.mark.slow
 def test_empty_tables_have_typed_views(tmp_path):
     wh = Warehouse(tmp_path / "wh")
     build_catalog(wh)  # a new lake: tables, docs, views and schema_versions, not one row of data
@@ -348,6 +354,7 @@ def test_empty_tables_have_typed_views(tmp_path):
     assert _snapshots(wh) == snapshots
 
 
+@pytest.mark.slow
 def test_catalog_still_works_after_the_warehouse_folder_moves(tmp_path):
     wh = Warehouse(tmp_path / "wh")
     wh.commit_take(2, SCOTT, "a", _take_tables(SCOTT, "a", 3))
@@ -381,6 +388,7 @@ def test_catalog_still_works_after_the_warehouse_folder_moves(tmp_path):
 _INGEST_SNAPSHOT = re.compile(r"ingest (\d+)_\S+ [0-9a-f]+")  # one take (--commit-takes 1): its id and commit
 
 
+@pytest.mark.slow
 def test_two_processes_ingest_different_speakers_into_one_warehouse_at_once(tmp_path, prefect_harness):
     from prefect.settings import PREFECT_API_URL
 
@@ -412,6 +420,7 @@ def test_two_processes_ingest_different_speakers_into_one_warehouse_at_once(tmp_
     assert sum(a != b for a, b in zip(order, order[1:])) >= 2, order
 
 
+@pytest.mark.slow
 def test_errors_are_appended_never_rewritten(tmp_path):
     from warehouse.rows import error_table
 

@@ -52,6 +52,7 @@ def test_views_on_the_summaries_equal_the_statistics_of_every_frame(copy):
     assert _rows(copy, "SELECT sum(frames) AS n FROM phase_stats")[0]["n"] == frames * 8
 
 
+@pytest.mark.slow
 def test_a_warehouse_without_summaries_gets_them_back(copy):
     before = {t: _rows(copy, f"SELECT * EXCLUDE (speaker_id), speaker_id FROM {t} ORDER BY ALL")
               for t in ("phase_stats", "audio_unit_counts")}
