@@ -252,8 +252,14 @@ def unchanged_rerun(args: argparse.Namespace, wh, found) -> bool:
     t0 = time.perf_counter()
     if not wh.exists():
         return False
-    from flows.ingest_plan import IngestSummary, LakeState, all_unchanged, ingest_options, progress_line
-    from flows.ingest_plan import skipped_files_line
+    from flows.ingest_plan import (
+        IngestSummary,
+        LakeState,
+        all_unchanged,
+        ingest_options,
+        progress_line,
+        skipped_files_line,
+    )
     from pipeline.datasets import recipe
     from warehouse.catalog import build_catalog
 
