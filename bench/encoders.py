@@ -34,17 +34,18 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout, installed or not
 
 import flows.settings  # noqa: F401  (quiet model loading, no telemetry)
-from pipeline.beat.names import parse_take_name
-from pipeline.beat.splits import take_splits
 from pipeline.contract import AUDIO_GROUPS, SAMPLE_RATE, UNITS_PER_GROUP
-from pipeline.demo.corpus import DEMO_TAKES, DemoTake, synthesize_take
+from pipeline.datasets.beat.names import parse_take_name
+from pipeline.datasets.beat.splits import take_splits
+from pipeline.demo.corpus import DEMO_TAKES, DemoTake
+from pipeline.demo.take import synthesize_take
 from pipeline.encoders import gesture_vqvae as gv
 from pipeline.encoders import mfcc_units as au
 from pipeline.encoders import phase_pae as ph
 from pipeline.encoders import vqwav2vec as w2v
-from pipeline.encoders import vqwav2vec_train as w2vt
 from pipeline.encoders.text_minilm import context_texts, load_sentence_encoder
 from pipeline.encoders.unit_report import labels_at, phone_scores, step_times, usage_and_perplexity
+from pipeline.encoders.vqwav2vec import train as w2vt
 from pipeline.formats.audio import load_audio
 from pipeline.formats.textgrid import read_textgrid
 from pipeline.motion.resample import resample_motion

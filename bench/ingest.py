@@ -32,13 +32,13 @@ import pyarrow as pa
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout, installed or not
 
-from pipeline.beat import take as take_mod  # noqa: E402
-from pipeline.beat.take import process_take  # noqa: E402
-from pipeline.datasets.take import IngestOptions, commit_id_for  # noqa: E402
-from pipeline.contract import PIPELINE_VERSION  # noqa: E402
+from pipeline.contract import PIPELINE_VERSION, SAMPLE_RATE  # noqa: E402
+from pipeline.datasets.beat import process as take_mod  # noqa: E402
+from pipeline.datasets.beat.layout import discover_takes  # noqa: E402
+from pipeline.datasets.beat.process import process_take  # noqa: E402
+from pipeline.datasets.options import IngestOptions, commit_id_for  # noqa: E402
 from pipeline.demo.corpus import DEMO_TAKES, DemoTake, write_demo_corpus  # noqa: E402
-from pipeline.formats.sources import discover_takes, sha256_file  # noqa: E402
-from pipeline.contract import SAMPLE_RATE  # noqa: E402
+from pipeline.formats.fingerprints import sha256_file  # noqa: E402
 from warehouse.rows import joint_map_table, skeleton_table, take_tables  # noqa: E402
 from warehouse.store import TakeRows, Warehouse  # noqa: E402
 
@@ -83,18 +83,30 @@ def _prepared(source, options=IngestOptions()) -> TakeRows:
                     (take.joint_map.name, joint_map_table(take.joint_map)))
 
 
-def group_commit(sources, root: Path) -> dict[str, float]:
-    """Seconds per take to commit the same new takes one per transaction (the previous design) and all in one."""
+def group_commit(sources, root: Path, repeats: int = 3) -> dict[str, float]:
+    """Seconds per take (best of `repeats`) to commit the same new takes: one per transaction through DuckDB's
+    INSERT (the first design), all in one through INSERT (the group commit before pyarrow files), and all in
+    one with the large tables written by pyarrow and added as files (the ingest flow now)."""
+    import warehouse.bulk_files as bulk_files
+
     rows = [_prepared(s) for s in sources]
-    out = {}
-    for name, groups in (("one_per_transaction", [[r] for r in rows]), ("one_group", [rows])):
-        wh = Warehouse(root / f"wh_group_{name}")
-        wh.commit_takes([_prepared(sources[0])])  # lake, tables and skeleton exist before the clock starts
-        t0 = time.perf_counter()
-        for group in groups:
-            wh.commit_takes(group)
-        out[name] = (time.perf_counter() - t0) / len(rows)
-        wh.close()
+    designs = (("one_per_transaction", [[r] for r in rows], 1 << 62), ("one_group_insert", [rows], 1 << 62),
+               ("one_group", [rows], bulk_files.BULK_BYTES))
+    out = {name: float("inf") for name, _, _ in designs}
+    default = bulk_files.BULK_BYTES
+    try:
+        for k in range(repeats):
+            for name, groups, threshold in designs:  # interleaved, so machine noise falls on each alike
+                bulk_files.BULK_BYTES = threshold
+                wh = Warehouse(root / f"wh_group_{name}_{k}")
+                wh.commit_takes([_prepared(sources[0])])  # lake, tables and skeleton exist before the clock starts
+                t0 = time.perf_counter()
+                for group in groups:
+                    wh.commit_takes(group)
+                out[name] = min(out[name], (time.perf_counter() - t0) / len(rows))
+                wh.close()
+    finally:
+        bulk_files.BULK_BYTES = default
     return out
 
 
@@ -104,7 +116,7 @@ def audio_storage(samples: np.ndarray, root: Path) -> dict[str, float]:
     import duckdb
     import soundfile as sf
 
-    from warehouse.audio import _samples
+    from pipeline.formats.pcm import binary_pcm16_samples as _samples
     from warehouse.rows import pcm_chunks
 
     seconds = len(samples) / SAMPLE_RATE
@@ -203,8 +215,11 @@ def main() -> None:
     print(f"  peer (numpy.loadtxt motion parse)    {peer * 1000:8.1f} ms   ours is {peer / one_core:.2f}x faster")
     print(f"commit of {group_n} new takes, per take:")
     print(f"  one transaction per take (before)      {commits['one_per_transaction'] * 1000:8.1f} ms")
-    print(f"  one group commit (ingest flow now)     {commits['one_group'] * 1000:8.1f} ms   "
-          f"{commits['one_per_transaction'] / commits['one_group']:.1f}x faster")
+    print(f"  one group commit, DuckDB INSERT        {commits['one_group_insert'] * 1000:8.1f} ms   "
+          f"{commits['one_per_transaction'] / commits['one_group_insert']:.1f}x faster")
+    print(f"  one group commit, pyarrow files (now)  {commits['one_group'] * 1000:8.1f} ms   "
+          f"{commits['one_per_transaction'] / commits['one_group']:.1f}x faster, "
+          f"{commits['one_group_insert'] / commits['one_group']:.1f}x the INSERT group")
     print("audio in the lake, per second of audio / ms to read a minute:")
     for form in ("int16_parquet_snappy", "int16_parquet_zstd", "flac"):
         print(f"  {form:<28} {storage[form + '_bytes_per_s'] / 1000:6.1f} kB/s  "
@@ -223,6 +238,7 @@ def main() -> None:
         "rerun_unchanged_seconds": round(rerun_s, 3),
         "commit_seconds_per_take": {k: round(v, 4) for k, v in commits.items()},
         "ratio_group_vs_one_per_transaction": round(commits["one_per_transaction"] / commits["one_group"], 2),
+        "ratio_files_vs_insert_group": round(commits["one_group_insert"] / commits["one_group"], 2),
         "audio_storage": {k: round(v, 2) for k, v in storage.items()}}))
 
 

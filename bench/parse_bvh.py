@@ -6,7 +6,7 @@ The last printed line is one JSON object with the headline numbers.
 
 The file's hierarchy is the BEAT speaker-2 skeleton: read from the synthetic BEAT BVH in ../shared
 (fixtures/beat/synthetic/) when that exists, else the same skeleton as the package ships it
-(pipeline.beat.skeleton), so a fresh clone without ../shared runs too. GESTUREDB_SHARED=/path
+(pipeline.datasets.beat.skeleton), so a fresh clone without ../shared runs too. GESTUREDB_SHARED=/path
 points at another shared folder (GESTUREDB_SHARED=/nonexistent: behave as if ../shared were absent).
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.beat.skeleton import beat_skeleton as packaged_beat_skeleton  # noqa: E402
+from pipeline.datasets.beat.skeleton import beat_skeleton as packaged_beat_skeleton  # noqa: E402
 from pipeline.formats.bvh import Bvh, read_bvh, write_bvh  # noqa: E402
 
 SHARED = Path(os.environ.get("GESTUREDB_SHARED") or ROOT.parent / "shared")
@@ -63,7 +63,7 @@ def beat_skeleton() -> tuple[Bvh, str]:
     s = packaged_beat_skeleton(2)
     bvh = Bvh(s.names, s.parents, s.offsets, s.channels, s.end_site_parents, s.end_site_offsets, 1 / 120, 1,
               np.zeros((1, s.n_channels), np.float32))
-    return bvh, "pipeline.beat.skeleton.beat_skeleton(2) (no shared fixture)"
+    return bvh, "pipeline.datasets.beat.skeleton.beat_skeleton(2) (no shared fixture)"
 
 
 def make_file(dir_: Path, n_frames: int) -> tuple[Path, float, str]:

@@ -50,7 +50,7 @@ def beat_motion(seconds: float) -> tuple[StickClip, str]:
         i = np.arange(n) % period
         i = np.where(i < bvh.n_frames, i, period - i)
         return StickClip.from_skeleton(bvh, bvh.motion[i], bvh.fps), f"{BEAT_FIXTURE} (looped)"
-    from pipeline.demo.corpus import DemoTake, synthesize_take
+    from pipeline.demo.take import DemoTake, synthesize_take
 
     take = synthesize_take(DemoTake("2_scott_0_1_1", 2, max(n / BEAT_FPS, 3.0), 1))  # 3 s: its shortest take
     return (StickClip.from_skeleton(take.skeleton, take.motion_120fps[:n], BEAT_FPS),

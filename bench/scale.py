@@ -78,7 +78,6 @@ from flows.demo import demo_takes
 from flows.encode import run_encode
 from flows.ingest import run_ingest
 from flows.train import run_train
-from pipeline.beat.names import parse_take_name
 from pipeline.contract import (
     AUDIO_GROUPS,
     CODES_PER_WINDOW,
@@ -87,6 +86,7 @@ from pipeline.contract import (
     TEXT_DIM,
     WINDOW_SECONDS,
 )
+from pipeline.datasets.beat.names import parse_take_name
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
 from pipeline.search.qpgesture import MatchingDatabase
 from schemas import table_spec

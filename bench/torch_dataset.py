@@ -59,9 +59,9 @@ from flows.ingest import ingest_take
 from gesturedb.torch import WindowDataset, WindowStream
 from gesturedb.torch import loader as window_loader
 from pipeline.contract import FRAMES_PER_WINDOW
-from pipeline.datasets.take import IngestOptions
+from pipeline.datasets.beat.layout import discover_takes
+from pipeline.datasets.options import IngestOptions
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
-from pipeline.formats.sources import discover_takes
 from warehouse.maintenance import compact
 from warehouse.store import Warehouse
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from flows.ingest import IngestSummary, run_ingest
 from pipeline.demo.corpus import DEMO_TAKES, DemoTake, write_demo_corpus
-from pipeline.search.options import RELEASED_SEED
+from pipeline.search.options import SearchChoices
 
 # The order `takes=N` picks the first N from: any two or more leave speaker 2's held-out take a train take
 # to search, and give every speaker with a test take a train take too.
@@ -85,9 +85,9 @@ def run_demo(warehouse: str | Path, corpus: str | Path | None = None, workers: i
     from flows.generate import GenerateRequest, generate
 
     held_out = corpus / "2" / (RELEASED_NAMES["2_scott_0_1_1"] if released else "2_scott_0_1_1")
-    search = {"released": True, "seed": RELEASED_SEED} if released else {}
     generate(warehouse, GenerateRequest(held_out.with_suffix(".wav"), 2, held_out.with_suffix(".TextGrid"),
-                                        out=warehouse / "demo_generation.bvh", **search), quiet=quiet)
+                                        out=warehouse / "demo_generation.bvh", search=SearchChoices(released)),
+             quiet=quiet)
     run_evaluate(warehouse, split="test", max_seconds=30.0, quiet=quiet)
     unmatched = released_gaps(warehouse, encoders, text_model) if released else []
     return DemoResult(ingest, encoders, encoded, unmatched)

@@ -15,9 +15,10 @@ from prefect.task_runners import ThreadPoolTaskRunner
 import flows.settings  # noqa: F401  (environment first)
 from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner, workers_reach_this_prefect
 from pipeline.encoders.registry import check_kind_names, encoder_kind, groups, kinds_of_group
-from warehouse.features import TakeInfo, encoder_input, list_takes
+from warehouse.features import encoder_input, list_takes
 from warehouse.maintenance import compact
 from warehouse.models import LoadedEncoder, find_encoder, load_encoder
+from warehouse.queries import TakeInfo
 from warehouse.rows import derived_table
 from warehouse.runs import record_run
 from warehouse.store import Warehouse
@@ -135,7 +136,15 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
     takes = list_takes(wh, speakers)
     # a group or kind name -> its newest encoder, unless --encoder names one of that group
     encoders = [load_encoder(wh, name, named.get(_group(name))) for name in names]
-    jobs = [(enc, take) for enc in encoders for take in takes]
+    jobs, done = [], []
+    for enc in encoders:  # what is stored already is skipped here, not in a task per take
+        stored = wh.derived_takes(enc.kind.tables, enc.encoder_id)
+        for take in takes:
+            if (take.take_id, take.commit_id) in stored:
+                done.append(EncodeOutcome(enc.kind.group, enc.encoder_id, take.take_id, "skipped"))
+            else:
+                jobs.append((enc, take))
+    summary.outcomes += done
     futures = [encode_take.submit(wh, enc, take) for enc, take in jobs]
     index = dict(zip(futures, jobs))
     pending = EncodeGroup(wh)
@@ -145,7 +154,7 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
             summary.outcomes.append(res)
             if not quiet and res.status != "skipped":
                 detail = f"{res.rows} rows" if res.status == "ok" else res.message
-                print(f"[{len(summary.outcomes):>{len(str(len(futures)))}}/{len(futures)}] {res.status:<7} "
+                print(f"[{len(summary.outcomes) - len(done):>{len(str(len(futures)))}}/{len(futures)}] {res.status:<7} "
                       f"{res.group:<8} {res.take_id:<24} {detail}  {res.seconds:.2f} s", file=sys.stderr, flush=True)
 
     try:

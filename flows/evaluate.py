@@ -14,11 +14,10 @@ from prefect.cache_policies import NO_CACHE
 import flows.settings  # noqa: F401  (environment first)
 from flows.generate import QueryEncoders, make_options, run_search
 from pipeline.contract import FPS, SAMPLE_RATE, frame_to_sample
-from pipeline.datasets.beat2 import SMPLX_MODEL_HELP
+from pipeline.datasets import bone_lengths_help
 from pipeline.evaluation.beat import mean_speeds, semantic_weights
 from pipeline.evaluation.inputs import Reference, Sequences
 from pipeline.evaluation.naming import encoder_profiles, method_label, profiles_line, query_seed
-from pipeline.evaluation.positions import upper_body_chain, upper_body_positions
 from pipeline.evaluation.protocol import (
     GROUND_TRUTH,
     ScoredRow,
@@ -27,6 +26,8 @@ from pipeline.evaluation.protocol import (
     protocol_names,
     score_methods,
 )
+from pipeline.motion.positions import upper_body_chain, upper_body_positions
+from pipeline.search.options import SearchChoices
 from warehouse.annotations import semantic_labels
 from warehouse.catalog import build_catalog
 from warehouse.features import (
@@ -69,7 +70,7 @@ def query_ranges(wh: Warehouse, split: str, speaker: int, max_seconds: float,
                  segment_seconds: float | None) -> list[tuple]:
     """(take, f0, f1) of every query: each held-out range cut to max_seconds, then into segments if asked."""
     out = []
-    for take, f0, f1 in split_segments(wh, split, [speaker]):  # one range per split row, a handful per take
+    for take, f0, f1 in split_segments(wh.connection(), split, [speaker]):  # one range per split row, a handful per take
         f1 = min(f1, f0 + int(max_seconds * FPS))
         step = int(segment_seconds * FPS) if segment_seconds else f1 - f0
         out += [(take, a, min(a + step, f1)) for a in range(f0, f1, max(step, 1))]
@@ -90,7 +91,8 @@ def evaluate_speaker(warehouse: str, speaker: int, split: str, db_split: str, me
     sk = speaker_skeleton(wh, speaker)
     chain = upper_body_chain(sk.names, sk.parents, sk.offsets, sk.channels, sk.reference_row, joint_map=sk.joint_map)
     if not has_positions(wh, speaker):
-        raise ValueError(f"speaker {speaker}'s takes have no bone lengths, so no positions to score: {SMPLX_MODEL_HELP}")
+        raise ValueError(f"speaker {speaker}'s takes have no bone lengths, so no positions to score: "
+                         f"{bone_lengths_help()}")
     ranges = query_ranges(wh, split, speaker, max_seconds, segment_seconds)
     labels = semantic_labels(wh, sorted({t.take_id for t, _, _ in ranges}))
     out = SpeakerRun(rotmat={m: [] for m in methods}, positions={m: [] for m in methods},
@@ -113,8 +115,8 @@ def evaluate_speaker(warehouse: str, speaker: int, split: str, db_split: str, me
         out.semantic.append(semantic_weights(len(gt), FPS, t0, *labels[take.take_id]))
         for method in methods:
             # a seed per query: one seed for all gave the random baseline identical windows for equal lengths
-            options = make_options(loaded, _MODE[method], exclude_takes=[take.take_id],
-                                   seed=query_seed(seed, take.take_id, f0, f1, method))
+            choices = SearchChoices(given={"mode": _MODE[method]}, seed=query_seed(seed, take.take_id, f0, f1, method))
+            options = make_options(loaded, choices, exclude_takes=[take.take_id])
             _, rotmat, _, _ = run_search(loaded, models, audio, q_words, options, sk)
             out.rotmat[method].append(rotmat[: len(gt)])
             out.positions[method].append(upper_body_positions(rotmat[: len(gt)], chain))
@@ -200,7 +202,7 @@ def evaluate(warehouse: str, split: str = "test", speakers: list[int] | None = N
     wh = Warehouse(warehouse)
     enc = choose_encoders(wh)
     fgd = _fgd_encoder(wh)
-    speakers = speakers or sorted({t.speaker_id for t, _, _ in split_segments(wh, split)})
+    speakers = speakers or sorted({t.speaker_id for t, _, _ in split_segments(wh.connection(), split)})
     if not speakers:
         raise ValueError(f"no takes in split {split!r} of {wh.root}")
     now = datetime.now(timezone.utc)
@@ -216,7 +218,7 @@ def evaluate(warehouse: str, split: str = "test", speakers: list[int] | None = N
             "audio_encoder_kind": enc.audio.kind, "text_encoder_id": enc.text.encoder_id if enc.text else None,
             "fgd_encoder_id": fgd.encoder_id if fgd else None, "run_json": json.dumps(run, sort_keys=True),
             "encoder_profiles_json": json.dumps(profiles, sort_keys=True)}
-    needs_speed = any(p.name == "beat" for p in chosen)
+    needs_speed = any(p.needs_mean_speed for p in chosen)
     all_rows: list[ScoredRow] = []
     records = []
     for spk in speakers:  # per speaker: pooling speakers would correlate their skeletons, not their motion

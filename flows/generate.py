@@ -21,7 +21,8 @@ from pipeline.contract import (
     frames_for_seconds,
 )
 from pipeline.encoders.registry import EncoderInput
-from pipeline.search.options import RELEASED
+from pipeline.search.choices import released_values
+from pipeline.search.options import SearchChoices
 from pipeline.search.qpgesture import SearchOptions, SearchQuery, SearchResult, search
 from pipeline.search.released_argsort import ORDER_NAME
 from pipeline.search.ties import tie_summary
@@ -35,7 +36,7 @@ from warehouse.search_db import (
 from warehouse.store import Warehouse
 
 if TYPE_CHECKING:  # pipeline.datasets imports scipy.signal (a second): only the annotations name it here
-    from pipeline.datasets.take import Skeleton
+    from pipeline.datasets.processed import Skeleton
 
 MIN_QUERY_S = 0.5
 
@@ -175,15 +176,11 @@ class GenerateRequest:
     textgrid: Path | None = None  # its words; without them the text term is off
     out: Path | None = None  # BVH to write
     split: str = "train"  # database split
-    mode: str = "full"
-    exclude_takes: tuple[str, ...] = ()
+    exclude_takes: tuple[str, ...] = ()  # the control mask: takes and emotions the search leaves out
     exclude_emotions: tuple[str, ...] = ()
     substitutions: dict[int, int] = field(default_factory=dict)
-    seed: int = 0
     encoder_ids: dict[str, str] = field(default_factory=dict)  # group -> encoder_id; default newest
-    tie_rank: str | None = None  # None: 'min', or 'argsort' with `released`
-    released: bool = False  # every released-code behaviour (SearchOptions.released)
-    switches: dict[str, str] = field(default_factory=dict)  # single released switches, e.g. {"step_grid": ...}
+    search: SearchChoices = field(default_factory=SearchChoices)  # mode, ties, released behaviours, seed
 
 
 @dataclass
@@ -201,18 +198,11 @@ class Generation:
     skeleton: Skeleton  # what the motion plays on
 
 
-def make_options(loaded: LoadedDatabase, mode: str = "full", exclude_takes=(), exclude_emotions=(),
-                 substitutions: dict[int, int] | None = None, seed: int = 0, tie_rank: str | None = None,
-                 released: bool = False, switches: dict[str, str] | None = None) -> SearchOptions:
-    """Search options with a control mask built from take ids and emotions, and the chosen released behaviours."""
-    unknown = set(switches or {}) - set(RELEASED)
-    if unknown:
-        raise ValueError(f"unknown search switches {sorted(unknown)}; choose from {sorted(RELEASED)}")
+def make_options(loaded: LoadedDatabase, choices: SearchChoices | None = None, exclude_takes=(),
+                 exclude_emotions=(), substitutions: dict[int, int] | None = None) -> SearchOptions:
+    """The search options of these choices, with a control mask built from take ids and emotions."""
     mask = ~(np.isin(loaded.window_take, list(exclude_takes)) | np.isin(loaded.window_emotion, list(exclude_emotions)))
-    chosen = {**(RELEASED if released else {}), **(switches or {})}
-    if tie_rank is not None:
-        chosen["tie_rank"] = tie_rank
-    return SearchOptions(mode=mode, window_mask=mask, substitutions=dict(substitutions or {}), seed=seed, **chosen)
+    return (choices or SearchChoices()).options(window_mask=mask, substitutions=dict(substitutions or {}))
 
 
 def search_notes(result: SearchResult, mode: str, n_query_codes: int) -> list[str]:
@@ -248,7 +238,7 @@ def run_search(loaded: LoadedDatabase, models: QueryEncoders, audio: np.ndarray,
 def generate(warehouse: str | Path, request: GenerateRequest, quiet: bool = False) -> Generation:
     """Generate gestures for a speech file (and optional TextGrid) from one speaker's database; record it."""
     from pipeline.formats.audio import load_audio
-    from pipeline.formats.sources import sha256_file
+    from pipeline.formats.fingerprints import sha256_file
     from pipeline.formats.textgrid import read_textgrid, word_intervals
     from warehouse.features import speaker_skeleton
 
@@ -261,8 +251,7 @@ def generate(warehouse: str | Path, request: GenerateRequest, quiet: bool = Fals
     load_s = time.perf_counter() - t0
     audio = load_audio(r.audio).samples
     words = word_intervals(read_textgrid(r.textgrid)) if r.textgrid else None
-    options = make_options(loaded, r.mode, r.exclude_takes, r.exclude_emotions, r.substitutions, r.seed,
-                           r.tie_rank, r.released, r.switches)
+    options = make_options(loaded, r.search, r.exclude_takes, r.exclude_emotions, r.substitutions)
     skeleton = speaker_skeleton(wh, r.speaker)
     result, _, motion, search_s = run_search(loaded, models, audio, words, options, skeleton)
     n_frames = len(motion)
@@ -271,10 +260,12 @@ def generate(warehouse: str | Path, request: GenerateRequest, quiet: bool = Fals
     src_take = [str(loaded.window_take[w]) for w in result.window]
     src_index = [int(loaded.window_index[w]) * CODES_PER_WINDOW + int(p)
                  for w, p in zip(result.window, result.position)]
-    params = {"mode": r.mode, "exclude_takes": list(r.exclude_takes), "exclude_emotions": list(r.exclude_emotions),
-              "substitutions": {str(k): int(v) for k, v in r.substitutions.items()}, "seed": r.seed,
+    params = {"mode": options.mode, "exclude_takes": list(r.exclude_takes),
+              "exclude_emotions": list(r.exclude_emotions),
+              "substitutions": {str(k): int(v) for k, v in r.substitutions.items()}, "seed": options.seed,
               "step_codes": options.step_codes, "rarity_weight": options.rarity_weight, "speaker": r.speaker,
-              "released": r.released, **{name: getattr(options, name) for name in RELEASED}, "ran_as": result.ran_as}
+              "released": r.search.released, **{name: getattr(options, name) for name in released_values()},
+              "ran_as": result.ran_as}
     if options.tie_rank == "argsort":  # the sort that orders equal values (default ids stay as they were)
         params["argsort"] = ORDER_NAME
     audio_sha = sha256_file(r.audio)
@@ -285,14 +276,14 @@ def generate(warehouse: str | Path, request: GenerateRequest, quiet: bool = Fals
     _record(wh, r.speaker, {
         "generation_id": gen_id, "created_at": datetime.now(timezone.utc), "query_audio_path": str(r.audio),
         "query_audio_sha256": audio_sha, "query_textgrid_sha256": tg_sha, "query_duration_s": len(audio) / SAMPLE_RATE,
-        "split": r.split, "mode": r.mode, "params_json": json.dumps(params, sort_keys=True),
+        "split": r.split, "mode": options.mode, "params_json": json.dumps(params, sort_keys=True),
         "gesture_encoder_id": ids["gesture"], "phase_encoder_id": ids["phase"], "audio_encoder_id": ids["audio"],
         "text_encoder_id": ids["text"], "database_windows": int(options.window_mask.sum()),
         "codes": [int(c) for c in result.codes], "source_take_ids": src_take, "source_code_index": src_index,
         "step_choice": [str(c) for c in result.step_choice], "output_bvh": str(r.out) if r.out else None,
         "n_frames": n_frames, "search_seconds": search_s})
     if not quiet:
-        for note in search_notes(result, r.mode, codes_for_seconds(len(audio) / SAMPLE_RATE)):
+        for note in search_notes(result, options.mode, codes_for_seconds(len(audio) / SAMPLE_RATE)):
             print(f"generate: {note}", file=sys.stderr)
         print(f"generate: {len(result.codes)} codes ({n_frames} frames) for {len(audio) / SAMPLE_RATE:.1f} s of speech "
               f"from {loaded.db.n_windows} windows of speaker {r.speaker}; database and models loaded in "

@@ -27,10 +27,11 @@ from flows.runners import current_run_id, describe_task_runner, parse_runner, ta
 from pipeline.contract import PIPELINE_VERSION
 from pipeline.datasets import detect_recipe
 from pipeline.datasets import recipe as dataset_recipe
+from pipeline.datasets.options import IngestOptions, commit_id_for
 from pipeline.datasets.recipe import keep_take_types
-from pipeline.datasets.take import IngestOptions, commit_id_for
 from pipeline.errors import InputError
-from pipeline.formats.sources import TakeSource, source_hashes
+from pipeline.formats.fingerprints import source_hashes
+from pipeline.formats.sources import TakeSource
 from warehouse.catalog import build_catalog
 from warehouse.maintenance import compact, maintain
 from warehouse.rows import error_table, joint_map_table, skeleton_table, take_tables

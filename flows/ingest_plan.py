@@ -10,9 +10,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pipeline.contract import PIPELINE_VERSION
+from pipeline.datasets.options import IngestOptions, commit_id_for
 from pipeline.datasets.recipe import Recipe
-from pipeline.datasets.take import IngestOptions, commit_id_for
-from pipeline.formats.sources import TakeSource, sha256_file, source_hashes
+from pipeline.formats.fingerprints import sha256_file, source_hashes
+from pipeline.formats.sources import TakeSource
 from warehouse.audio import has_audio
 from warehouse.store import Warehouse
 
@@ -68,10 +69,7 @@ def ingest_options(rec: Recipe, split_rule: str | None, rotation_convention: str
                    smplx_model: str | None) -> IngestOptions:
     """The ingest options of one run, checked against the dataset's recipe."""
     if smplx_model is not None:
-        if rec.name != "beat2":
-            raise ValueError(f"--smplx-model is for SMPL-X datasets (beat2), not {rec.name}")
-        if not Path(smplx_model).is_file():
-            raise FileNotFoundError(f"SMPL-X model file {smplx_model} not found")
+        rec.check_smplx_model(smplx_model)
     return IngestOptions(rotation_convention=rotation_convention,
                          split_rule=rec.check_split_rule(split_rule or rec.split_rules[0]), overlap=overlap,
                          smplx_model=str(Path(smplx_model).resolve()) if smplx_model else None,

@@ -9,7 +9,7 @@
 `WindowDataset` is map-style: the DataLoader's sampler picks windows and `__getitems__` cuts a batch.
 `WindowStream` is iterable: each DataLoader worker reads whole take ranges (its share, by window count),
 shuffled when asked. Both pin the snapshot they were made at (or the one named): an ingest that commits while
-they train changes nothing they read. Fields, shapes and the window grid are described in `warehouse/windows.py`.
+they train changes nothing they read. Fields and shapes are described in `warehouse/window_fields.py`, the window grid in `warehouse/window_index.py`.
 
 By default (`cache=None`: on for a local lake) the constructor builds, once per key, a cache of the split's
 fields (`warehouse/window_cache.py`: one memory-mapped .npy file per field, filled by WindowReader), and a batch
@@ -38,18 +38,11 @@ from torch.utils.data import DataLoader, Dataset, IterableDataset, default_colla
 
 from pipeline.contract import FRAMES_PER_WINDOW
 from warehouse.store import Warehouse
-from warehouse.windows import (
-    FIELDS,
-    PHASE_PARAMS,
-    Vocabulary,
-    WindowIndex,
-    WindowReader,
-    build_index,
-    check_options,
-    open_reader,
-    shard_segments,
-)
+from warehouse.vocabulary import Vocabulary
 from warehouse.window_cache import WindowCache, open_cache
+from warehouse.window_fields import FIELDS, PHASE_PARAMS, check_options
+from warehouse.window_index import WindowIndex, build_index, open_reader, shard_segments
+from warehouse.window_reader import WindowReader
 
 __all__ = ["FIELDS", "PHASE_PARAMS", "WORKER_CONTEXT", "Vocabulary", "WindowDataset", "WindowStream", "collate",
            "loader"]

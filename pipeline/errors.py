@@ -63,3 +63,10 @@ class DatasetError(InputError):
     """A dataset file (a split list, metadata, a motion archive) that is missing or does not say what it must."""
 
     stage = "dataset"
+
+
+class TakeError(InputError):
+    """A take whose assembled parts contradict each other: splits that do not cover it, words outside it, poses
+    of the wrong width (`ProcessedTake.validate`)."""
+
+    stage = "take"

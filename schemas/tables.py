@@ -7,6 +7,8 @@ import pyarrow as pa
 
 from pipeline.contract import AUDIO_CHUNK_SAMPLES, PHASE_CHANNELS, POSE_DIM, TEXT_DIM
 
+LAYOUTS = ("take", "derived", "global")  # TableSpec.layout
+
 
 @dataclass(frozen=True)
 class TableSpec:
@@ -17,16 +19,30 @@ class TableSpec:
     doc: str
     columns: tuple[tuple[str, pa.DataType, str], ...]  # (name, type, doc); the partition column excluded
     partition: str | None = "speaker_id"  # hive key, from the folder name, never inside the files
-    # take: rows of one take commit, replaced with it; derived: rows an encoder made from one take commit;
-    # global: rows that belong to no take commit (skeletons, errors, encoders).
+    # take: rows of one take commit, replaced with it; derived: rows an encoder made from one take commit,
+    # deleted when the take's commit changes; global: rows that belong to no take commit (skeletons, errors,
+    # encoders). One of LAYOUTS.
     layout: str = "take"
     # a derived table that sums up another one per take (`summary_of`), written with it in one commit so that
     # the code-statistics views read a few rows per take instead of every frame
     summary_of: str | None = None
 
+    def __post_init__(self) -> None:
+        # a misspelt layout would leave the table out of the per-take and derived lists: its stale rows would stay
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"table {self.name}: layout {self.layout!r} is not one of {', '.join(LAYOUTS)}")
+        if self.summary_of and self.layout != "derived":
+            raise ValueError(f"table {self.name}: a summary of {self.summary_of} is derived from its take commits")
+
     @property
     def per_take(self) -> bool:
+        """Rows of one take commit, replaced with it."""
         return self.layout == "take"
+
+    @property
+    def derived(self) -> bool:
+        """Rows made from one take commit (an encoder's, or their summary), stale once the take's commit changes."""
+        return self.layout == "derived"
 
     @property
     def schema(self) -> pa.Schema:
@@ -173,7 +189,7 @@ JOINT_MAPS = TableSpec("joint_maps", 1, "Each joint map's joints: the upper-body
 INGEST_ERRORS = TableSpec("ingest_errors", 1, "Every take that failed or warned, append-only history.", (
     ("take_id", pa.string(), "take (file stem when the name is not a BEAT name)"),
     ("file", pa.string(), "the file at fault"),
-    ("stage", pa.string(), "bvh, audio, textgrid, annotations, name, motion, alignment, dataset, io"),
+    ("stage", pa.string(), "bvh, audio, textgrid, annotations, name, motion, alignment, dataset, take, io"),
     ("error_class", pa.string(), "exception class"),
     ("message", pa.string(), "what is wrong"),
     ("severity", pa.string(), "error (take not committed) or warning (committed, flagged)"),
@@ -355,12 +371,12 @@ COMMIT_LOCK = TableSpec("commit_lock", 1, "One row that every commit replacing a
     ("n", pa.int64(), "how many such commits there were"),
 ), partition=None, layout="global")
 
-DERIVED_TABLES = ("gesture_codes", "phase", "audio_units", "text_context")  # what encoders write
-
 TABLES: dict[str, TableSpec] = {t.name: t for t in
                                 (TAKES, SPLITS, SKELETONS, POSES, AUDIO, AUDIO_PCM, WORDS, ANNOTATIONS, JOINT_MAPS, INGEST_ERRORS,
                                  ENCODERS, GESTURE_CODES, CODE_SIGNATURES, PHASE, PHASE_STATS, AUDIO_UNITS,
                                  AUDIO_UNIT_COUNTS, TEXT_CONTEXT, GENERATIONS, EVALUATIONS, RUNS, COMMIT_LOCK)}
+# what encoders write, a take's rows at a time (the registry's kinds name these tables)
+DERIVED_TABLES = tuple(name for name, t in TABLES.items() if t.derived and not t.summary_of)
 # the per-take summaries of derived tables, written by the warehouse with their source table
 SUMMARY_TABLES = tuple(name for name, t in TABLES.items() if t.summary_of)
 

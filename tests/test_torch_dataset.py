@@ -16,17 +16,17 @@ from torch.utils.data import DataLoader
 
 from flows.ingest import ingest_take
 from gesturedb.torch import WindowDataset, WindowStream, loader
-from pipeline.beat.take import IngestOptions
 from pipeline.contract import CODES_PER_WINDOW, FRAMES_PER_WINDOW, POSE_DIM, WINDOW_SAMPLES
+from pipeline.datasets.beat.layout import discover_takes
+from pipeline.datasets.options import IngestOptions
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
-from pipeline.formats.sources import discover_takes
-from warehouse.store import Warehouse
 from tests.conftest import ROOT
+from warehouse.store import Warehouse
 from warehouse.window_cache import META
-from warehouse.windows import build_index
+from warehouse.window_index import build_index
 
 FIELDS = ("poses", "audio", "codes")
-TRAIN_WINDOWS = 13  # 720, 1200 and 1200 frames: 3 + 5 + 5 windows of 240 (tests/warehouse/test_windows.py)
+TRAIN_WINDOWS = 13  # 720, 1200 and 1200 frames: 3 + 5 + 5 windows of 240 (tests/warehouse/test_window_index.py)
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,8 @@ import duckdb
 import numpy as np
 import pyarrow as pa
 
-from pipeline.contract import AUDIO_CHUNK_SAMPLES, PCM_SCALE
+from pipeline.contract import AUDIO_CHUNK_SAMPLES
+from pipeline.formats.pcm import binary_pcm16_samples, sample_range
 from warehouse.lake import table_ref
 from warehouse.location import sql_list, sql_quote
 
@@ -34,16 +35,6 @@ def _query(con: duckdb.DuckDBPyConnection, sql: str, where: str, take_ids: list[
         raise not_stored(take_ids, where) from None
 
 
-def _samples(pcm: pa.ChunkedArray | pa.Array) -> np.ndarray:
-    """The float32 samples of int16 PCM values laid end to end."""
-    arr = pcm.combine_chunks() if isinstance(pcm, pa.ChunkedArray) else pcm
-    if not len(arr):
-        return np.zeros(0, np.float32)
-    offsets = np.frombuffer(arr.buffers()[1], np.int32, len(arr) + 1, arr.offset * 4)
-    data = np.frombuffer(arr.buffers()[2], np.uint8)[offsets[0]:offsets[-1]]
-    return data.view("<i2").astype(np.float32) / np.float32(PCM_SCALE)
-
-
 def take_samples(con: duckdb.DuckDBPyConnection, take_ids: list[str], snapshot: int | None = None,
                  where: str = "the newest snapshot") -> dict[str, np.ndarray]:
     """Every sample of each take (float32, as decoded at ingest, before the overlap rule's cut)."""
@@ -60,7 +51,7 @@ def take_samples(con: duckdb.DuckDBPyConnection, take_ids: list[str], snapshot: 
     bounds = np.flatnonzero(np.r_[True, names[1:] != names[:-1], True])
     pcm = t.column("pcm").combine_chunks()
     for a, b in zip(bounds[:-1], bounds[1:]):  # one slice per take
-        out[str(names[a])] = _samples(pcm.slice(a, b - a))
+        out[str(names[a])] = binary_pcm16_samples(pcm.slice(a, b - a))
     return out
 
 
@@ -88,13 +79,11 @@ def range_samples(con: duckdb.DuckDBPyConnection, take_ids: list[str], starts: n
         raise not_stored(missing, where)
     pcm = t.column("pcm").combine_chunks()
     for row, (take, a, b, s) in enumerate(zip(take_ids, first, last, starts)):  # ranges, a batch's worth
-        pieces = [_samples(pcm.slice(have[(take, c)], 1)) for c in range(a, b + 1) if (take, c) in have]
+        pieces = [binary_pcm16_samples(pcm.slice(have[(take, c)], 1)) for c in range(a, b + 1) if (take, c) in have]
         if not pieces:
             continue
         whole = np.concatenate(pieces) if len(pieces) > 1 else pieces[0]
-        lo = int(s - a * AUDIO_CHUNK_SAMPLES)
-        piece = whole[lo: lo + n]
-        out[row, :len(piece)] = piece
+        out[row] = sample_range(whole, int(s - a * AUDIO_CHUNK_SAMPLES), n)
     return out
 
 

@@ -132,10 +132,7 @@ def connect(warehouse: Warehouse, read_only: bool = True, snapshot: int | None =
     """
     from warehouse.lake import check_snapshot, connect_lake
 
-    warehouse.check_layout()
-    if not warehouse.exists():
-        raise FileNotFoundError(f"no warehouse at {warehouse.root}: run `gesturedb ingest` "
-                                "or `gesturedb demo` with this --warehouse first")
+    warehouse.require()
     if snapshot is not None:
         check_snapshot(warehouse.connection(), snapshot)
     con = connect_lake(warehouse.location, read_only=read_only or snapshot is not None or at is not None,

@@ -25,10 +25,10 @@ from pipeline.contract import (
     frame_to_sample,
 )
 from pipeline.formats.atomic import atomic_output
+from pipeline.formats.export_formats import export_format, formats_where
 from pipeline.formats.exports import (
     BEAT2_SPLIT_TYPES,
     ENCODER_GROUPS,
-    FORMATS,
     PHASE_KEYS,
     Beat2Take,
     Beat2Writer,
@@ -36,10 +36,11 @@ from pipeline.formats.exports import (
     H5Writer,
     NpzWriter,
     h5_manifest_path,
-    smplx_motion_from_poses,
 )
 from pipeline.motion.joint_maps import SMPLX, joint_map
-from warehouse.features import at, load_poses, speaker_skeleton, take_audio
+from pipeline.motion.smplx_poses import smplx_motion_from_poses
+from warehouse.features import load_poses, speaker_skeleton, take_audio
+from warehouse.lake import table_ref as at
 from warehouse.store import Warehouse
 
 _EPS_S = 1e-6  # split bounds are stored in seconds; a frame boundary compares equal within this
@@ -340,28 +341,48 @@ def export_warehouse(wh: Warehouse, fmt: str, out: Path, split: str | None = Non
     `out` at the end (an existing folder or file at `out` is replaced: the command line refuses that without
     --force); a failure removes the temporary and leaves `out` as it was.
     """
-    if fmt not in FORMATS:
-        raise ValueError(f"unknown export format {fmt!r}; formats are {', '.join(FORMATS)}")
+    spec = export_format(fmt)
     out = Path(out)
     ranges = export_ranges(wh, split, speakers, snapshot)
     takes = {r.take.take_id: r.take for r in ranges}
-    if fmt == "beat2":
-        splits = check_beat2(wh, ranges, snapshot)  # refuse before anything is written
-        with atomic_output(out, folder=True) as tmp:
-            writer = Beat2Writer(tmp)
-            for take in iter_beat2_takes(wh, ranges, splits, fps, snapshot):
-                writer.add(take)
-            writer.close()
+    if spec.whole_takes:  # whole takes in a dataset's own layout: no encoder output, any frame rate
+        TAKE_EXPORTS[fmt](wh, ranges, out, fps, snapshot)
         return ExportSummary(fmt, out, len(takes), len(takes), sum(t.n_frames for t in takes.values()), {})
     encoders = current_encoders(wh, snapshot) if encoded else {}
     check_encoded(wh, ranges, encoders, snapshot)  # a take an encoder lacks stops the export before any byte
-    if fmt == "npz":
-        with atomic_output(out, folder=True) as tmp:
-            n, frames = _write_sequences(NpzWriter(tmp), wh, ranges, encoders, snapshot)
-    else:  # the HDF5 file, then its manifest (the manifest last: it says the export is whole)
-        with atomic_output(h5_manifest_path(out)) as manifest, atomic_output(out) as tmp:
-            n, frames = _write_sequences(H5Writer(tmp, manifest), wh, ranges, encoders, snapshot)
+    n, frames = SEQUENCE_EXPORTS[fmt](wh, ranges, out, encoders, snapshot)
     return ExportSummary(fmt, out, n, len(takes), frames, encoders)
+
+
+def _export_beat2(wh: Warehouse, ranges: list[ExportRange], out: Path, fps: float, snapshot: int | None) -> None:
+    """Whole SMPL-X takes in BEAT2's layout, a folder."""
+    splits = check_beat2(wh, ranges, snapshot)  # refuse before anything is written
+    with atomic_output(out, folder=True) as tmp:
+        writer = Beat2Writer(tmp)
+        for take in iter_beat2_takes(wh, ranges, splits, fps, snapshot):
+            writer.add(take)
+        writer.close()
+
+
+def _export_npz(wh: Warehouse, ranges: list[ExportRange], out: Path, encoders: dict[str, str],
+                snapshot: int | None) -> tuple[int, int]:
+    """A folder of an npz file per sequence and its manifest: (sequences, frames)."""
+    with atomic_output(out, folder=True) as tmp:
+        return _write_sequences(NpzWriter(tmp), wh, ranges, encoders, snapshot)
+
+
+def _export_h5(wh: Warehouse, ranges: list[ExportRange], out: Path, encoders: dict[str, str],
+               snapshot: int | None) -> tuple[int, int]:
+    """The HDF5 file, then its manifest (the manifest last: it says the export is whole): (sequences, frames)."""
+    with atomic_output(h5_manifest_path(out)) as manifest, atomic_output(out) as tmp:
+        return _write_sequences(H5Writer(tmp, manifest), wh, ranges, encoders, snapshot)
+
+
+# The gathering of each export format (pipeline.formats.export_formats), by what it writes.
+TAKE_EXPORTS = {"beat2": _export_beat2}
+SEQUENCE_EXPORTS = {"npz": _export_npz, "h5": _export_h5}
+assert (set(TAKE_EXPORTS), set(SEQUENCE_EXPORTS)) == (set(formats_where(True)), set(formats_where(False))), \
+    "every export format of pipeline/formats/export_formats.py needs its export here"
 
 
 def _write_sequences(writer: NpzWriter | H5Writer, wh: Warehouse, ranges: list[ExportRange],

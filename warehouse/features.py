@@ -6,34 +6,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.contract import FPS, FRAMES_PER_CODE, frame_to_sample
-from pipeline.datasets.take import Skeleton
+from pipeline.contract import FRAMES_PER_CODE, frame_to_sample
+from pipeline.datasets.processed import Skeleton
 from pipeline.encoders.registry import EncoderInput, TrainingSet
 from pipeline.motion.joint_maps import joint_map
+from warehouse.lake import table_ref
+from warehouse.queries import TakeInfo, split_segments
 from warehouse.store import Warehouse
-
-
-@dataclass(frozen=True)
-class TakeInfo:
-    """A committed take, as encoders see it."""
-
-    take_id: str
-    speaker_id: int
-    commit_id: str
-    n_frames: int
-    duration_s: float
-
-
-def at(table: str, snapshot: int | None, alias: str = "") -> str:
-    """A table reference (with an alias), at a past snapshot of the lake when one is given."""
-    ref = f'"{table}" {alias}'.rstrip()
-    return ref if snapshot is None else f"{ref} AT (VERSION => {int(snapshot)})"
 
 
 def list_takes(wh: Warehouse, speakers: list[int] | None = None, take_ids: list[str] | None = None,
                snapshot: int | None = None) -> list[TakeInfo]:
     """Committed takes (at a snapshot, or now), optionally of some speakers or ids, sorted by take id."""
-    sql = f"SELECT take_id, speaker_id, commit_id, n_frames, duration_s FROM {at('takes', snapshot)} WHERE true"
+    sql = f"SELECT take_id, speaker_id, commit_id, n_frames, duration_s FROM {table_ref('takes', snapshot)} WHERE true"
     params: list = []
     if speakers:
         sql += " AND list_contains(?, speaker_id)"
@@ -51,7 +36,7 @@ def load_poses(wh: Warehouse, take_ids: list[str], snapshot: int | None = None) 
     if not take_ids:
         return {}
     con = wh.connection()
-    t = con.sql(f"SELECT take_id, rotmat FROM {at('poses', snapshot)} WHERE list_contains($ids, take_id) "
+    t = con.sql(f"SELECT take_id, rotmat FROM {table_ref('poses', snapshot)} WHERE list_contains($ids, take_id) "
                 "ORDER BY take_id, frame", params={"ids": list(take_ids)}).to_arrow_table()
     ids = t.column("take_id").to_numpy(zero_copy_only=False)
     flat = np.array(t.column("rotmat").combine_chunks().flatten().to_numpy(), np.float32)  # writable copy
@@ -59,27 +44,6 @@ def load_poses(wh: Warehouse, take_ids: list[str], snapshot: int | None = None) 
     starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]]) if len(ids) else np.array([], int)
     bounds = np.r_[starts, len(ids)]
     return {str(ids[a]): frames[a:b] for a, b in zip(bounds[:-1], bounds[1:])}
-
-
-def split_segments(wh: Warehouse, split: str, speakers: list[int] | None = None,
-                   snapshot: int | None = None) -> list[tuple[TakeInfo, int, int]]:
-    """The frame ranges [f0, f1) at 60 fps of every take range assigned to a split."""
-    sql = (f"SELECT t.take_id, s.start_s, s.end_s FROM {at('splits', snapshot, 's')} "
-           f"JOIN {at('takes', snapshot, 't')} USING (take_id) WHERE s.split = ?")
-    params: list = [split]
-    if speakers:
-        sql += " AND list_contains(?, t.speaker_id)"
-        params.append([int(x) for x in speakers])
-    con = wh.connection()
-    ranges = con.execute(sql + " ORDER BY t.take_id, s.start_s", params).fetchall()
-    info = {t.take_id: t for t in list_takes(wh, speakers, snapshot=snapshot)}
-    out = []
-    for take_id, start_s, end_s in ranges:  # one row per split range, a handful per take
-        take = info[take_id]
-        f0, f1 = int(round(start_s * FPS)), min(take.n_frames, int(round(end_s * FPS)))
-        if f1 > f0:
-            out.append((take, f0, f1))
-    return out
 
 
 @dataclass
@@ -100,7 +64,7 @@ class TrainingData:
 def training_poses(wh: Warehouse, split: str = "train", speakers: list[int] | None = None,
                    snapshot: int | None = None) -> TrainingData:
     """The pose segments of a split (at a snapshot, or now), for training motion encoders."""
-    segs = split_segments(wh, split, speakers, snapshot)
+    segs = split_segments(wh.connection(), split, speakers, snapshot)
     if not segs:
         raise ValueError(f"no takes in split {split!r}" + (f" for speakers {speakers}" if speakers else "")
                          + f" in {wh.root}")
@@ -119,7 +83,7 @@ def training_set(wh: Warehouse, trains_on: str, split: str = "train", speakers: 
         return TrainingSet(data.segments, data.fingerprint, data.speakers, split, len(data.takes), skeleton,
                            rotation_convention=take_convention(wh, [t.take_id for t in data.takes], snapshot),
                            all_clips=lambda: all_poses(wh, snapshot))
-    segs = split_segments(wh, split, speakers, snapshot)
+    segs = split_segments(wh.connection(), split, speakers, snapshot)
     if not segs:
         raise ValueError(f"no takes in split {split!r} in {wh.root}")
     audios: dict[str, np.ndarray] = {}
@@ -142,7 +106,7 @@ def all_poses(wh: Warehouse, snapshot: int | None = None) -> list[np.ndarray]:
 def take_convention(wh: Warehouse, take_ids: list[str], snapshot: int | None = None) -> str:
     """The rotation convention the takes' matrices were made with; ValueError when they mix conventions."""
     rows = wh.connection().execute(
-        f"SELECT DISTINCT coalesce(rotation_convention, 'physical') FROM {at('takes', snapshot)} "
+        f"SELECT DISTINCT coalesce(rotation_convention, 'physical') FROM {table_ref('takes', snapshot)} "
         "WHERE list_contains(?, take_id)", [list(take_ids)]).fetchall()
     found = sorted(r[0] for r in rows)
     if len(found) > 1:
@@ -173,7 +137,7 @@ def take_audio(wh: Warehouse, take_id: str, snapshot: int | None = None) -> np.n
     from warehouse.audio import take_samples
 
     con = wh.connection()
-    rows = con.execute(f"SELECT n_frames, overlap FROM {at('takes', snapshot)} WHERE take_id = ?", [take_id]).fetchall()
+    rows = con.execute(f"SELECT n_frames, overlap FROM {table_ref('takes', snapshot)} WHERE take_id = ?", [take_id]).fetchall()
     if not rows:
         raise ValueError(f"take {take_id} is not in {wh.root}" + (f" at snapshot {snapshot}" if snapshot else ""))
     n_frames, overlap = rows[0]
@@ -203,13 +167,13 @@ def speaker_skeleton(wh: Warehouse, speaker_id: int, skeleton_id: str | None = N
                      snapshot: int | None = None) -> Skeleton:
     """The skeleton most of a speaker's takes use (or the one named), now or at a past snapshot."""
     con = wh.connection()
-    found = con.execute(f"SELECT skeleton_id, any_value(joint_map) FROM {at('takes', snapshot)} WHERE speaker_id = ? "
+    found = con.execute(f"SELECT skeleton_id, any_value(joint_map) FROM {table_ref('takes', snapshot)} WHERE speaker_id = ? "
                         "AND (skeleton_id = ? OR ? IS NULL) GROUP BY 1 ORDER BY count(*) DESC, 1 LIMIT 1",
                         [int(speaker_id), skeleton_id, skeleton_id]).fetchall()
     if not found and skeleton_id is None:
         raise ValueError(f"speaker {speaker_id} has no committed takes in {wh.root}")
     skeleton_id, map_name = found[0] if found else (skeleton_id, None)
-    rows = con.sql(f"SELECT * FROM {at('skeletons', snapshot)} WHERE skeleton_id = $id ORDER BY joint_index",
+    rows = con.sql(f"SELECT * FROM {table_ref('skeletons', snapshot)} WHERE skeleton_id = $id ORDER BY joint_index",
                    params={"id": skeleton_id}).to_arrow_table().to_pylist()
     if not rows:
         raise ValueError(f"skeleton {skeleton_id} not found in {wh.root}")

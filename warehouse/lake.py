@@ -25,6 +25,7 @@ import duckdb
 import pyarrow as pa
 
 from schemas import TABLES, TableSpec
+from warehouse.bulk_files import add_files, local_data_path, remove_files, table_folder, wants_files
 from warehouse.location import LakeLocation, S3Settings
 
 ALIAS = "lake"  # the name the lake is attached under in every connection
@@ -215,10 +216,14 @@ class Replace:
 
 
 def apply_changes(con: duckdb.DuckDBPyConnection, changes: list[Replace], message: str | None = None,
-                  run_id: str | None = None) -> None:
-    """The statements of one commit, inside the caller's transaction."""
+                  run_id: str | None = None, written: list[Path] | None = None) -> None:
+    """The statements of one commit, inside the caller's transaction.
+
+    Large rows of a local lake go in as Parquet files written by pyarrow (`warehouse/bulk_files.py`); their
+    paths are appended to `written`, which the caller removes if the transaction fails."""
     if any(change.exclusive for change in changes):
         con.execute(f"UPDATE {ALIAS}.commit_lock SET n = n + 1")
+    data_path = local_data_path(con, ALIAS) if written is not None else None
     for i, change in enumerate(changes):
         if change.unless is not None:
             table, where, params = change.unless
@@ -226,7 +231,10 @@ def apply_changes(con: duckdb.DuckDBPyConnection, changes: list[Replace], messag
                 continue
         if change.where:
             con.execute(f'DELETE FROM {ALIAS}."{change.table}" WHERE {change.where}', list(change.params))
-        if change.rows.num_rows:
+        if data_path is not None and wants_files(change.rows):
+            add_files(con, ALIAS, table_folder(con, ALIAS, data_path, change.table), change.table, change.rows,
+                      written)
+        elif change.rows.num_rows:
             name = f"_rows_{i}"
             con.register(name, change.rows)
             cols = ", ".join(f'"{c}"' for c in change.rows.column_names)
@@ -245,7 +253,16 @@ def commit(con: duckdb.DuckDBPyConnection, changes: list[Replace] | Callable[[],
     and decides again on a retry). The snapshot's commit message says what changed; its extra info names the
     flow run (the `runs` table)."""
     decide = changes if callable(changes) else (lambda: changes)
-    with_retry(lambda: transaction(con, lambda: apply_changes(con, decide(), message, run_id)))
+
+    def attempt() -> None:
+        written: list[Path] = []
+        try:
+            transaction(con, lambda: apply_changes(con, decide(), message, run_id, written))
+        except BaseException:
+            remove_files(written)  # never part of the lake: the transaction that added them rolled back
+            raise
+
+    with_retry(attempt)
     return int(con.execute(f"FROM {ALIAS}.last_committed_snapshot()").fetchone()[0])  # ours, not a later one
 
 

@@ -15,8 +15,9 @@ import duckdb
 import numpy as np
 
 from pipeline.contract import FPS, SAMPLE_RATE
-from pipeline.datasets.take import Skeleton
-from warehouse.features import at, load_poses, speaker_skeleton, take_audio
+from pipeline.datasets.processed import Skeleton
+from warehouse.features import load_poses, speaker_skeleton, take_audio
+from warehouse.lake import table_ref as at
 from warehouse.store import Warehouse
 
 LIST_TAKES = "SELECT take_id, speaker_id, duration_s FROM takes"

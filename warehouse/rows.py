@@ -16,9 +16,11 @@ from pipeline.contract import (
     PIPELINE_VERSION,
     TEXT_DIM,
 )
-from pipeline.datasets.take import MISMATCH_LIMIT_S, ProcessedTake, Skeleton
+from pipeline.datasets.options import MISMATCH_LIMIT_S
+from pipeline.datasets.processed import ProcessedTake, Skeleton
 from pipeline.motion.joint_maps import JointMap
 from schemas import table_spec
+from schemas.tables import DERIVED_TABLES
 
 if TYPE_CHECKING:  # torch stays unimported for ingest
     from pipeline.encoders.phase_pae import PhaseFeatures
@@ -214,14 +216,16 @@ def text_context_table(take_id: str, contexts: tuple[list[str], np.ndarray], enc
                                    "encoder_id": _repeat(encoder_id, n), "take_commit_id": _repeat(take_commit_id, n)})
 
 
-# Per-take tables an encoder's `encode` fills, keyed by table name (the registry names tables, not kinds).
-DERIVED_TABLES = {"gesture_codes": gesture_code_table, "phase": phase_table, "audio_units": audio_unit_table,
-                  "text_context": text_context_table}
+# The row builder of each derived table (schemas.tables.DERIVED_TABLES: what an encoder's `encode` fills),
+# keyed by table name (the registry names tables, not kinds).
+DERIVED_ROW_BUILDERS = {"gesture_codes": gesture_code_table, "phase": phase_table, "audio_units": audio_unit_table,
+                        "text_context": text_context_table}
+assert set(DERIVED_ROW_BUILDERS) == set(DERIVED_TABLES), "every derived table of schemas/ needs its row builder here"
 
 
 def derived_table(table: str, take_id: str, value, encoder_id: str, take_commit_id: str) -> pa.Table:
     """The rows of one take in a derived table, from the value an encoder kind's `encode` returned."""
-    return DERIVED_TABLES[table](take_id, value, encoder_id, take_commit_id)
+    return DERIVED_ROW_BUILDERS[table](take_id, value, encoder_id, take_commit_id)
 
 
 def training_output_table(table: str, encoder_id: str, value) -> pa.Table:

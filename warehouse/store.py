@@ -15,12 +15,14 @@ import numpy as np
 import pyarrow as pa
 
 from schemas import TABLES, table_spec
-from schemas.tables import DERIVED_TABLES, SUMMARY_TABLES
+from schemas.tables import SUMMARY_TABLES
 from warehouse.lake import Replace, commit, connect_lake
 from warehouse.location import LakeLocation, read_lake_file, sql_list, sql_quote, write_lake_file
 from warehouse.summaries import summaries_of
 
 PER_TAKE_TABLES = tuple(n for n, t in TABLES.items() if t.per_take)
+# encoders' rows and their summaries: made from a take commit, deleted when the take's commit changes
+TAKE_DERIVED_TABLES = tuple(n for n, t in TABLES.items() if t.derived)
 # The column that names one stored object of each global table: writing it again replaces it.
 GLOBAL_KEYS = {"encoders": "encoder_id", "code_signatures": "encoder_id", "generations": "generation_id",
                "evaluations": "evaluation_id", "skeletons": "skeleton_id", "runs": "run_id",
@@ -50,6 +52,8 @@ def _concat(parts: list[pa.Table], empty: pa.Table) -> pa.Table:
     full = [p for p in parts if p.num_rows]
     return pa.concat_tables(full) if full else empty
 
+
+MISSING_HINT = "run `gesturedb ingest` or `gesturedb demo` with this --warehouse first"
 
 # One connection per thread and lake: opening one loads extensions and attaches (~0.2 s), and a DuckDB
 # connection must not be shared between threads.
@@ -105,15 +109,26 @@ class Warehouse:
                              "before DuckLake); ingest its sources again into a new folder: "
                              "gesturedb ingest SOURCE --warehouse NEW_FOLDER")
 
+    def require(self) -> Warehouse:
+        """This warehouse, or the one "no warehouse" error every command and reader gives (what is missing,
+        and how to make it)."""
+        if not self.root.exists():
+            raise FileNotFoundError(f"no warehouse at {self.root}: the folder does not exist; {MISSING_HINT}")
+        if not self.root.is_dir():
+            raise NotADirectoryError(f"--warehouse {self.root} is a file, not a warehouse folder")
+        self.check_layout()
+        if not self.exists():
+            raise FileNotFoundError(f"no warehouse at {self.root} (no {self.catalog_path.name}); {MISSING_HINT}")
+        return self
+
     def connection(self, create: bool = False) -> duckdb.DuckDBPyConnection:
         """This thread's connection to the lake; `create` makes the lake and its tables when absent."""
         self.check_layout()
         cache = _THREAD.__dict__.setdefault("connections", {})
         con = cache.get(self.location)
         if con is None or (create and not self.exists()):
-            if not create and not self.exists():
-                raise FileNotFoundError(f"no warehouse at {self.root}: run `gesturedb ingest` or `gesturedb demo` "
-                                        "with this --warehouse first")
+            if not create:
+                self.require()
             con = cache[self.location] = connect_lake(self.location, create=create)
         return con
 
@@ -176,7 +191,7 @@ class Warehouse:
                 stale = " OR ".join(f"(take_id = '{sql_quote(t.take_id)}' AND take_commit_id <> '{sql_quote(t.commit_id)}')"
                                     for t in again)
                 empty = {name: self._rows(name, table_spec(name).schema.empty_table(), None) for name in
-                         (*DERIVED_TABLES, *SUMMARY_TABLES)}
+                         TAKE_DERIVED_TABLES}
                 changes += [Replace(name, empty[name], stale) for name in empty]
             changes += [Replace("ingest_errors", e) for e in errors]
             return self._shared_objects(con, takes) + changes
@@ -218,6 +233,17 @@ class Warehouse:
         return all(con.execute(f'SELECT count(*) > 0 FROM "{t}" WHERE take_id = ? AND encoder_id = ? '
                                "AND take_commit_id = ?", [take_id, encoder_id, take_commit_id]).fetchone()[0]
                    for t in tables)
+
+    def derived_takes(self, tables: tuple[str, ...], encoder_id: str) -> set[tuple[str, str]]:
+        """(take_id, take_commit_id) of every take an encoder's rows are stored for in all of `tables`: one
+        query per table, so a run that has nothing to do finds that out without a task per take."""
+        con = self.connection()
+        found = None
+        for t in tables:
+            rows = set(con.execute(f'SELECT DISTINCT take_id, take_commit_id FROM "{t}" WHERE encoder_id = ?',
+                                   [encoder_id]).fetchall())
+            found = rows if found is None else found & rows
+        return found or set()
 
     def commit_derived(self, speaker_id: int, take_id: str, encoder_id: str, tables: dict[str, pa.Table]) -> int:
         """Store an encoder's rows of one take in all its tables, and their summaries, in one transaction,

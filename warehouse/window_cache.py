@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.contract import FPS, FRAMES_PER_CODE, SAMPLE_RATE
-from warehouse.windows import WindowIndex, WindowReader
+from warehouse.window_index import WindowIndex
+from warehouse.window_reader import WindowReader
 
 CACHE_VERSION = 1  # bump when what a field holds changes at the same key (e.g. how audio is decoded)
 BUILD_BYTES = 64 << 20  # about this much of windows read per WindowReader.read while building

@@ -10,8 +10,6 @@ import argparse
 import sys
 from pathlib import Path
 
-MISSING_WAREHOUSE_HINT = "run `gesturedb ingest` or `gesturedb demo` with this --warehouse first"
-
 
 def speakers(text: str) -> list[int]:
     """The --speakers type: comma-separated speaker ids like 2,10."""
@@ -134,14 +132,7 @@ def existing_warehouse(path: Path):
     """The warehouse at --warehouse, refused unless ingest has made one there (catalog.sqlite or lake.json)."""
     from warehouse.store import Warehouse
 
-    if not path.exists():
-        raise FileNotFoundError(f"no warehouse at {path}: the folder does not exist; {MISSING_WAREHOUSE_HINT}")
-    if not path.is_dir():
-        raise NotADirectoryError(f"--warehouse {path} is a file, not a warehouse folder")
-    wh = Warehouse(path)
-    wh.check_layout()
-    if not wh.exists():
-        raise FileNotFoundError(f"no warehouse at {path} (no {wh.catalog_path.name}); {MISSING_WAREHOUSE_HINT}")
+    wh = Warehouse(path).require()
     from warehouse.catalog import build_catalog
 
     build_catalog(wh)  # a warehouse of an older schema version gets the new columns once, here
@@ -184,9 +175,9 @@ def check_encoder_ids(wh, encoder_ids: list[str] | None) -> None:
 
 def check_split(wh, split: str, speaker_ids: list[int] | None) -> None:
     """The split must hold takes (of these speakers, when given)."""
-    from warehouse.features import split_segments
+    from warehouse.queries import split_segments
 
-    if not split_segments(wh, split, speaker_ids):
+    if not split_segments(wh.connection(), split, speaker_ids):
         of = f" of speaker(s) {', '.join(map(str, speaker_ids))}" if speaker_ids else ""
         raise ValueError(f"no takes{of} in split {split!r} of warehouse {wh.root}")
 

@@ -5,8 +5,8 @@ import argparse
 from pathlib import Path
 
 from gesturedb.cli.common import add_warehouse_option, existing_warehouse, output_file, positive, speakers
+from pipeline.formats.export_formats import EXPORT_FORMATS, export_format, formats_where
 
-FORMATS = ("npz", "h5", "beat2")  # pipeline.formats.exports.FORMATS, without importing it for --help
 DESCRIPTION = (
     "Writes one sequence per split range of a take (a take BEAT cuts in halves gives two) with its poses, audio, "
     "words and, once encoded, the newest encoders' codes, phase, audio units and text contexts. --format npz: "
@@ -20,19 +20,21 @@ def add_parser(subparsers, command: str | None = None) -> None:
     """Register `export`."""
     p = subparsers.add_parser("export", help="write a split as npz, HDF5 or BEAT2 files", description=DESCRIPTION)
     add_warehouse_option(p)
-    p.add_argument("--format", choices=FORMATS, required=True,
-                   help="npz (a file per sequence), h5 (one HDF5 file) or beat2 (BEAT2's SMPL-X layout)")
+    p.add_argument("--format", choices=list(EXPORT_FORMATS), required=True,
+                   help=", ".join(f"{name} ({fmt.help})" for name, fmt in EXPORT_FORMATS.items()))
     p.add_argument("--split", help="the split to export (train, val, test, ...; default: every split)")
     p.add_argument("--speakers", type=speakers, help="only these speakers, e.g. 2,10")
     p.add_argument("--snapshot", type=int, help="export the warehouse as it was at this snapshot "
                                                 "(`gesturedb snapshots`; default: now)")
+    folders = [name for name, fmt in EXPORT_FORMATS.items() if fmt.out == "folder"]
+    files = [name for name, fmt in EXPORT_FORMATS.items() if fmt.out == "file"]
     p.add_argument("--out", type=Path, required=True, metavar="DIR_OR_FILE",
-                   help="npz and beat2: a new or empty folder; h5: the file to write")
+                   help=f"{' and '.join(folders)}: a new or empty folder; {' and '.join(files)}: the file to write")
     p.add_argument("--no-encoded", action="store_true",
-                   help="npz and h5: leave out codes, phase, audio units and text contexts")
+                   help=f"{' and '.join(formats_where(False))}: leave out codes, phase, audio units and text contexts")
     p.add_argument("--fps", type=float,
-                   help="beat2: the archives' frame rate (default: the warehouse's 60; 30 as BEAT2 ships, "
-                        "every second frame)")
+                   help=f"{' and '.join(formats_where(True))}: the archives' frame rate (default: the warehouse's "
+                        "60; 30 as BEAT2 ships, every second frame)")
     p.add_argument("--force", action="store_true",
                    help="replace a folder that holds files, or an existing h5 file (only once the new export "
                         "is whole)")
@@ -41,7 +43,7 @@ def add_parser(subparsers, command: str | None = None) -> None:
 
 def check_out(fmt: str, out: Path, force: bool) -> None:
     """A folder (npz, beat2) that is absent or empty, or an h5 file whose folder exists, unless --force."""
-    if fmt == "h5":
+    if export_format(fmt).out == "file":
         output_file("--out", out)
         if out.exists() and not force:
             raise ValueError(f"--out {out} exists; give a new file name, or --force to replace it")
@@ -67,13 +69,17 @@ def run(args: argparse.Namespace) -> int:
     once it is whole: a failure leaves --out as it was)."""
     from pipeline.contract import FPS
 
-    if args.fps is not None and args.format != "beat2":
-        raise ValueError("--fps is for --format beat2 (npz and h5 hold the warehouse's 60 fps frames)")
+    fmt = export_format(args.format)
+    takes, sequences = formats_where(True), formats_where(False)
+    if args.fps is not None and not fmt.whole_takes:
+        raise ValueError(f"--fps is for --format {' or '.join(takes)} ({' and '.join(sequences)} hold the "
+                         f"warehouse's {FPS} fps frames)")
     positive("--fps", args.fps)
     if args.fps is not None and args.fps > FPS:
         raise ValueError(f"--fps {args.fps:g} is above the warehouse's {FPS} fps; choose {FPS} or less")
-    if args.no_encoded and args.format == "beat2":
-        raise ValueError("--no-encoded is for --format npz or h5 (beat2 holds no encoder output)")
+    if args.no_encoded and fmt.whole_takes:
+        raise ValueError(f"--no-encoded is for --format {' or '.join(sequences)} ({' and '.join(takes)} holds no "
+                         "encoder output)")
     check_out(args.format, args.out, args.force)
     check_not_over_warehouse(args.out, args.warehouse)
     wh = existing_warehouse(args.warehouse)
@@ -85,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
 
     summary = export_warehouse(wh, args.format, args.out, args.split, args.speakers, args.snapshot,
                                encoded=not args.no_encoded, fps=args.fps or FPS)
-    what = "" if args.format == "beat2" else f"{summary.sequences} sequence(s) of "
+    what = "" if fmt.whole_takes else f"{summary.sequences} sequence(s) of "
     encoders = ", ".join(f"{g} {e}" for g, e in summary.encoder_ids.items())
     print(f"wrote {what}{summary.takes} take(s), {summary.seconds:.1f} s, to {summary.path}"
           + (f" (encoders: {encoders})" if encoders else ""))

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gesturedb.cli.common import (
     add_warehouse_option,
@@ -15,6 +16,10 @@ from gesturedb.cli.common import (
     positive,
     speakers,
 )
+from pipeline.search.choices import CHOICES, RELEASED_SEED, Choice
+
+if TYPE_CHECKING:  # the options module imports numpy: only when a generation is asked for
+    from pipeline.search.options import SearchChoices
 
 GENERATE_DESCRIPTION = ("QPGesture's search (steps of 4 codes; audio-unit Levenshtein and text cosine ranked with "
                         "pose continuity; phase picks between the audio and the text candidate) over one speaker's "
@@ -32,7 +37,6 @@ EVALUATE_DESCRIPTION = ("Generate every held-out range of a split from the train
                         "prints one table per speaker and protocol, headed by the encoders' profiles; the full "
                         "method is called qpgesture only with the paper's encoders (qpgesture[small] etc. "
                         "otherwise).")
-MODES = ["full", "audio_only", "text_only", "no_phase", "random"]
 
 
 def _add_generate(sub) -> None:
@@ -47,47 +51,39 @@ def _add_generate(sub) -> None:
                    help="stick-figure MP4 of the generated motion with the query speech (a .gif name: a GIF of "
                         "the upper body, no sound)")
     p.add_argument("--split", default="train", help="database split (default: train)")
-    p.add_argument("--mode", choices=MODES, default="full",
-                   help="full (QPGesture), or an ablation: audio_only, text_only, no_phase, random (default: full)")
     p.add_argument("--exclude-take", action="append", default=[], help="control mask: leave out a take")
     p.add_argument("--exclude-emotion", action="append", default=[], help="control mask: leave out an emotion")
     p.add_argument("--substitute", action="append", default=[], metavar="FROM:TO",
                    help="replace a code in the output, e.g. 318:260 (switches the hand in the paper)")
     p.add_argument("--seed", type=int, default=None,
                    help="seed of the random baseline and of the released seed draw and coin (default: 0; "
-                        "123456 with --released, as the released script)")
+                        f"{RELEASED_SEED} with --released, as the released script)")
     p.add_argument("--encoder", action="append", default=[], help="encoder_id to use (default: newest per kind)")
-    _add_search_switches(p)
+    _add_search_choices(p)
     p.set_defaults(run=run_generate)
 
 
-# --flag: (choices, help); each names one SearchOptions field (dashes for underscores)
-SEARCH_SWITCHES = {
-    "--phase-index": (["true_frame", "released"],
-                      "where a candidate's phase is read: its true frame 8p (default) or the released lookups"),
-    "--step-grid": (["global", "per_window"],
-                    "one step grid over the query (default), or restarted in every 4 s window (released)"),
-    "--tail": (["keep", "drop"], "keep a partial last window (default), or whole 4 s windows only (released)"),
-    "--first-step": (["no_previous", "random_seed"],
-                     "no previous code at the start (default), or a random database code and its phase (released)"),
-    "--previous-code": (["excluded", "ranked_last"],
-                        "the previous code is not chosen again (default), or ranked last with L2 = inf (released)"),
-    "--no-phase-rule": (["score", "coin"],
-                        "--mode no_phase: the better-scored candidate (default), or the released coin flip"),
-}
-
-
-def _add_search_switches(p) -> None:
-    p.add_argument("--tie-rank", choices=["min", "average", "argsort", "stable"], default=None,
-                   help="ranks of equal distances: min (default: equal distances share the smallest rank, so the "
-                        "other term decides), average, argsort (released: argsort of argsort by numpy 1.19's "
-                        "unstable sort, the same on every CPU) or "
-                        "stable (by code id)")
+def _add_search_choices(p) -> None:
+    """--released, then one option per search choice of the registry (pipeline.search.choices), named after
+    its SearchOptions field: its values, its help, ours the default. A choice that has a released value
+    defaults to None, so that --released can set it and a choice given overrides it."""
     p.add_argument("--released", action="store_true",
-                   help="every released-code behaviour of QPGesture's GestureKNN.py at once (argsort ties and all "
-                        "the switches below); a switch given as well overrides it")
-    for flag, (choices, text) in SEARCH_SWITCHES.items():
-        p.add_argument(flag, choices=choices, default=None, help=text)
+                   help="every released-code behaviour of QPGesture's GestureKNN.py at once (each choice's "
+                        "--released value below, argsort ties included); a choice given as well overrides it")
+    for choice in CHOICES.values():
+        default = None if choice.released is not None else choice.default
+        p.add_argument(choice_flag(choice), choices=choice.values, default=default, help=choice_help(choice))
+
+
+def choice_flag(choice: Choice) -> str:
+    """tie_rank -> --tie-rank."""
+    return "--" + choice.name.replace("_", "-")
+
+
+def choice_help(choice: Choice) -> str:
+    """A choice's help with its default and, for a released behaviour, the released value."""
+    released = f", --released: {choice.released}" if choice.released is not None else ""
+    return f"{choice.help}; default: {choice.default}{released}".replace("%", "%%")
 
 
 def _add_evaluate(sub) -> None:
@@ -143,27 +139,22 @@ def _request(args: argparse.Namespace):
         from warehouse.features import has_positions
 
         if not has_positions(wh, args.speaker):  # a figure without bone lengths is a dot
-            from pipeline.datasets.beat2 import SMPLX_MODEL_HELP
+            from pipeline.datasets import bone_lengths_help
 
-            raise ValueError(f"--preview: speaker {args.speaker}'s skeleton has no bone lengths; {SMPLX_MODEL_HELP}")
+            raise ValueError(f"--preview: speaker {args.speaker}'s skeleton has no bone lengths; "
+                             f"{bone_lengths_help()}")
     ids = {encoder_kind(find_encoder(wh, "", e).kind).group: e for e in args.encoder}
-    return GenerateRequest(args.audio, args.speaker, args.textgrid, args.out, args.split, args.mode,
-                           tuple(args.exclude_take), tuple(args.exclude_emotion), subs, _seed(args), ids,
-                           args.tie_rank, args.released, search_switches(args))
+    return GenerateRequest(args.audio, args.speaker, args.textgrid, args.out, args.split,
+                           exclude_takes=tuple(args.exclude_take), exclude_emotions=tuple(args.exclude_emotion),
+                           substitutions=subs, encoder_ids=ids, search=search_choices(args))
 
 
-def search_switches(args: argparse.Namespace) -> dict[str, str]:
-    """The single released switches given on the command line, as SearchOptions field -> value."""
-    fields = {flag: flag[2:].replace("-", "_") for flag in SEARCH_SWITCHES}
-    return {name: getattr(args, name) for name in fields.values() if getattr(args, name) is not None}
+def search_choices(args: argparse.Namespace) -> SearchChoices:
+    """The search the arguments ask for: --released, the choices given, --seed."""
+    from pipeline.search.options import SearchChoices
 
-
-def _seed(args: argparse.Namespace) -> int:
-    from pipeline.search.options import RELEASED_SEED
-
-    if args.seed is not None:
-        return args.seed
-    return RELEASED_SEED if args.released else 0
+    given = {name: getattr(args, name) for name in CHOICES if getattr(args, name, None) is not None}
+    return SearchChoices(released=args.released, given=given, seed=args.seed)
 
 
 def run_generate(args: argparse.Namespace) -> int:

@@ -15,23 +15,13 @@ from gesturedb.cli.common import (
     open_warehouse,
     speakers,
 )
+from gesturedb.cli.dataset_options import add_dataset_options, apply_preset, dataset_kwargs, shown
 
 INGEST_DESCRIPTION = ("Ingest every take of the dataset folder SOURCE (its layout: --dataset, or detected from the "
                       "folder; BEAT's is <SOURCE>/<speaker>/<take>.{bvh,wav,TextGrid,txt,csv}) as a Prefect flow: "
                       "one task per take, each committed atomically; unchanged takes are skipped, changed ones "
                       "replaced, bad ones recorded in ingest_errors while the rest go on. Files that are not takes "
                       "(a README, .DS_Store) are skipped and counted. One warehouse holds one dataset.")
-# the recipes' names and split rules, written out so that the parser needs no import of pipeline.datasets
-# (tests/datasets/test_detect.py checks them against the recipes)
-DATASETS = ("beat", "beat2", "genea2023", "zeggs")
-SPLIT_RULES = ("beat", "qpgesture", "csv", "folders", "info", "style")
-# `--recipe NAME`: a preset over the options above, for the datasets it fits. qpgesture is the released
-# process/make_beat_dataset.py: the file-name split rule and only "state 0" takes (BEAT names' <type> digit 0,
-# English speech; the released scripts work on one `speaker_<id>_state_0` folder at a time).
-RECIPE_PRESETS = {"qpgesture": {"datasets": ("beat",), "split_rule": "qpgesture", "take_types": [0],
-                                "rotation_convention": "qpgesture"}}
-PRESET_OPTIONS = ("split_rule", "take_types", "rotation_convention")
-DEFAULT_ROTATION_CONVENTION = "physical"
 SCHEDULE_DESCRIPTION = ("Register a Prefect deployment of the ingest flow on a cron schedule and serve it from this "
                         "process. Start `prefect server start` first and set PREFECT_API_URL (README, 'Scheduled "
                         "ingest').")
@@ -52,73 +42,6 @@ def check_ingest_options(args: argparse.Namespace, create: bool = True):
     at_least("--workers", args.workers, 0)
     check_runner(args)
     return open_warehouse(args, create=create)
-
-
-def add_dataset_options(p: argparse.ArgumentParser) -> None:
-    """--dataset, --split-rule, --overlap, --smplx-model and --rotation-convention, as ingest and schedule take them."""
-    p.add_argument("--dataset", choices=DATASETS, default=None,
-                   help="the folder's layout: beat (BEAT v0.2.1), beat2 (beat_english_v2.0.0, SMPL-X), "
-                        "genea2023 (Talking With Hands), zeggs (README: Datasets); default: detected from the "
-                        "folder (a folder that fits none, or two, asks for --dataset)")
-    p.add_argument("--split-rule", choices=SPLIT_RULES, default=None,
-                   help="default: the dataset's own. BEAT: beat (official tables, as time ranges) or qpgesture "
-                        "(QPGesture's name rule: 81_86 excluded, 103 test, 111 val); BEAT2: csv; GENEA 2023: "
-                        "folders; ZEGGS: info (info.csv's validation column: TRUE val, else train) or style "
-                        "(per style the last capture test, the one before val)")
-    p.add_argument("--take-types", type=take_types, metavar="TYPES",
-                   help="BEAT, BEAT2: only takes of these types, the <type> digit of <speaker>_<name>_<type>_<start>_"
-                        "<end> (0 English speech, 1 English conversation, 2-7 other languages), e.g. 0 or 0,1")
-    p.add_argument("--recipe", choices=sorted(RECIPE_PRESETS), default=None,
-                   help="a preset over these options: qpgesture (BEAT) = --split-rule qpgesture --take-types 0 "
-                        "--rotation-convention qpgesture, "
-                        "the database QPGesture's released make_beat_dataset.py builds; an option given as well "
-                        "must agree with it")
-    p.add_argument("--overlap", choices=["trim", "pad", "refuse"], default="trim",
-                   help="when audio and motion lengths differ: trim both (and the words) to the span both cover "
-                        "(default); pad the shorter (last pose held, silence); refuse takes that differ by more "
-                        "than 1 s (trimming the rest). `gesturedb report alignment` shows every take's lengths")
-    p.add_argument("--smplx-model", type=Path, metavar="NPZ",
-                   help="beat2: the SMPL-X model file (licensed, never shipped) that gives the skeleton its bone "
-                        "lengths; without it rotations are stored and positions (metrics, previews) are unavailable")
-    p.add_argument("--rotation-convention", choices=["physical", "qpgesture"], default=None,
-                   help="physical: each joint's Euler channels in file order (default); qpgesture: scipy 'ZXY' "
-                        "on BEAT's XYZ triples, as QPGesture's released code did (for its checkpoints; "
-                        "--recipe qpgesture sets it)")
-
-
-def take_types(text: str) -> list[int]:
-    """--take-types 0,1 -> [0, 1] (argparse type)."""
-    try:
-        out = sorted({int(t) for t in text.split(",") if t.strip()})
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected digits like 0 or 0,1, got {text!r}") from None
-    if not out or any(not 0 <= t <= 9 for t in out):
-        raise argparse.ArgumentTypeError(f"expected digits 0-9 like 0 or 0,1, got {text!r}")
-    return out
-
-
-def apply_recipe(args: argparse.Namespace) -> None:
-    """Set the options a --recipe presets; refuse one given otherwise as well."""
-    preset = RECIPE_PRESETS.get(getattr(args, "recipe", None) or "", {})
-    for name in PRESET_OPTIONS if preset else ():
-        given = getattr(args, name)
-        if given is not None and given != preset[name]:
-            flag = "--" + name.replace("_", "-")
-            raise ValueError(f"--recipe {args.recipe} sets {flag} {_shown(preset[name])}; you gave {flag} "
-                             f"{_shown(given)}: drop one")
-        setattr(args, name, preset[name])
-    args.rotation_convention = args.rotation_convention or DEFAULT_ROTATION_CONVENTION
-
-
-def _shown(value) -> str:
-    return ",".join(map(str, value)) if isinstance(value, list) else str(value)
-
-
-def dataset_kwargs(args: argparse.Namespace) -> dict:
-    """The flow parameters of the dataset options."""
-    return {"dataset": args.dataset, "split_rule": args.split_rule, "overlap": args.overlap,
-            "smplx_model": str(args.smplx_model) if args.smplx_model else None,
-            "rotation_convention": args.rotation_convention, "take_types": args.take_types}
 
 
 def _add_ingest(sub) -> None:
@@ -172,7 +95,7 @@ def _layout_hint(source: Path, given: str | None) -> str:
 def _no_takes(args: argparse.Namespace, rec, found) -> str:
     """Why a folder gives nothing to ingest, in one line."""
     if args.take_types is not None and not found.takes:
-        return (f"{args.source}: no {rec.title} takes of type(s) {_shown(args.take_types)} "
+        return (f"{args.source}: no {rec.title} takes of type(s) {shown(args.take_types)} "
                 f"(--take-types{', --recipe ' + args.recipe if args.recipe else ''}): nothing to ingest")
     if args.speakers and found.speakers:
         return (f"{args.source}: no {rec.title} takes of speaker(s) {','.join(map(str, args.speakers))}; it has "
@@ -192,7 +115,6 @@ def check_dataset(args: argparse.Namespace, require_takes: bool = True):
     from pipeline.errors import DatasetError
     from pipeline.formats.sources import holds_files
 
-    apply_recipe(args)
     given = args.dataset
     if given is None:
         if not holds_files(args.source):
@@ -201,15 +123,10 @@ def check_dataset(args: argparse.Namespace, require_takes: bool = True):
         rec = detect_recipe(args.source)
     else:
         rec = recipe(given)
-    if args.recipe and rec.name not in RECIPE_PRESETS[args.recipe]["datasets"]:
-        raise ValueError(f"--recipe {args.recipe} is for {' or '.join(RECIPE_PRESETS[args.recipe]['datasets'])} "
-                         f"folders, not {rec.title}")
+    apply_preset(args, rec)  # the dataset's --recipe, once the dataset is known
     rec.check_split_rule(args.split_rule or rec.split_rules[0])
     if args.smplx_model is not None:
-        if rec.name != "beat2":
-            raise ValueError(f"--smplx-model is for SMPL-X datasets (beat2), not {rec.name}")
-        if not args.smplx_model.is_file():
-            raise FileNotFoundError(f"SMPL-X model file {args.smplx_model} not found")
+        rec.check_smplx_model(args.smplx_model)
     try:
         found = rec.prepare(args.source, set(args.speakers) if args.speakers else None)
     except (DatasetError, FileNotFoundError) as e:

@@ -165,10 +165,10 @@ def stored_drawn(stored) -> Drawn:
 
     what = f"{stored.kind} {stored.motion_id}"
     if not stored.has_positions:
-        from pipeline.datasets.beat2 import SMPLX_MODEL_HELP
+        from pipeline.datasets import bone_lengths_help
 
         raise ValueError(f"{what}: speaker {stored.speaker_id}'s skeleton has no bone lengths (a BEAT2 take "
-                         f"ingested without --smplx-model), so its figure would be one dot; {SMPLX_MODEL_HELP}")
+                         f"ingested without --smplx-model), so its figure would be one dot; {bone_lengths_help()}")
     if stored.kind == "take":
         caption = Caption(stored.motion_id, speaker_text(stored.speaker_id, stored.speaker_name), stored.method)
     else:

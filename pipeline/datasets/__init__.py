@@ -3,7 +3,10 @@
 `recipe(name)` gives a `Recipe`; its `prepare(root, speakers)` lists the takes of a dataset folder (and the
 files that are not takes), its `process(source, options)` reads one, and its `detect(root)` says how surely a
 folder is in its layout, so that `detect_recipe(root)` can name the dataset of a folder. Adding a dataset:
-write pipeline/datasets/<name>.py ending in `register(Recipe(...))` and add it to RECIPE_MODULES.
+write pipeline/datasets/<name>.py (or a package, as beat/) ending in `register(Recipe(...))` and add it to
+RECIPE_MODULES. The command line's --dataset, --split-rule and --recipe choices are the registry's.
+
+Importing the package is cheap (no numpy): the recipe modules load on the first `recipes()`.
 """
 from __future__ import annotations
 
@@ -33,6 +36,12 @@ def recipe(name: str) -> Recipe:
     return known[name]
 
 
+def bone_lengths_help() -> str:
+    """How skeletons stored without bone lengths get them (every SMPL-X recipe's `smplx_model_help`), for a
+    message about a speaker without positions."""
+    return "; ".join(rec.smplx_model_help for rec in recipes().values() if rec.smplx_model_help)
+
+
 def detection_scores(root: str | Path) -> dict[str, int]:
     """How surely `root` is in each dataset's layout (each recipe's `detect`), by dataset name."""
     root = Path(root)
@@ -54,4 +63,4 @@ def detect_recipe(root: str | Path) -> Recipe:
                              f"{', '.join(recipes())} fits it (README, 'Datasets'); give --dataset NAME")
 
 
-__all__ = ["RECIPE_MODULES", "Recipe", "detect_recipe", "detection_scores", "recipe", "recipes"]
+__all__ = ["RECIPE_MODULES", "Recipe", "bone_lengths_help", "detect_recipe", "detection_scores", "recipe", "recipes"]

@@ -14,11 +14,14 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.beat.names import take_type_of
-from pipeline.beat.take import beat_identity, take_name
 from pipeline.contract import SAMPLE_RATE
+from pipeline.datasets.assemble import TakeParts, assemble_take, whole_take
+from pipeline.datasets.beat.layout import beat_take_source
+from pipeline.datasets.beat.names import take_type_of
+from pipeline.datasets.beat.process import beat_identity, take_name
+from pipeline.datasets.options import IngestOptions
+from pipeline.datasets.processed import ProcessedTake
 from pipeline.datasets.recipe import Recipe, register
-from pipeline.datasets.take import IngestOptions, ProcessedTake, SplitRange, TakeParts, assemble_take
 from pipeline.errors import AudioError, DatasetError, MotionError, TextGridError
 from pipeline.formats.annotations import read_semantic_labels
 from pipeline.formats.audio import load_audio
@@ -93,7 +96,7 @@ def prepare_beat2(root: str | Path, speakers: set[int] | None = None) -> Prepare
                  "textgrid": folder / "textgrid" / f"{take_id}.TextGrid", "semantic": folder / "sem" / f"{take_id}.txt"}
         files = {role: (p if p.is_file() else None) for role, p in files.items()}
         files["metadata"] = split_csv  # its split: a changed list is a changed take
-        takes.append(TakeSource(take_id, "", files, meta={"split": splits.get(take_id), "split_csv": str(split_csv)}))
+        takes.append(beat_take_source(take_id, "", files, {"split": splits.get(take_id), "split_csv": str(split_csv)}))
     unarchived = sorted(set(splits) - {t.take_id for t in takes})
     notes = [(f"{len(unarchived)} take(s) listed in {split_csv} have no smplxflame_30/ archive "
               f"(e.g. {unarchived[0]}): not ingested")] if unarchived else []
@@ -158,11 +161,9 @@ def process_beat2_take(source: TakeSource, options: IngestOptions = IngestOption
     audio = load_audio(wav, SAMPLE_RATE)
     starts, ends, words = word_intervals(read_textgrid(tg), "words")
     labels = [read_semantic_labels(p)] if (p := source.path("semantic")) is not None else []
-    take = assemble_take(TakeParts(beat_identity(name, "beat2"), source, smplx_to_bvh(motion, rest), str(npz),
+    return assemble_take(TakeParts(beat_identity(name, "beat2"), source, smplx_to_bvh(motion, rest), str(npz),
                                    SMPLX, audio, str(wav), starts, ends, words, str(tg), labels,
-                                   has_positions=rest is not None), options)
-    take.splits = [SplitRange(str(split), 0.0, take.duration_s)]
-    return take
+                                   has_positions=rest is not None), options, whole_take(str(split)))
 
 
 BEAT2 = register(Recipe(
@@ -172,4 +173,4 @@ BEAT2 = register(Recipe(
     joint_map=SMPLX, source_fps="mocap_frame_rate of each archive (30)", words="textgrid/<take>.TextGrid",
     split_rules=("csv",), splits="csv: train_test_split.csv's type per take (train, val, test, additional)",
     prepare=prepare_beat2, process=process_beat2_take, detect=detect_beat2,
-    take_type=take_type_of))
+    take_type=take_type_of, smplx_model_help=SMPLX_MODEL_HELP))

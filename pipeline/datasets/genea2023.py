@@ -11,16 +11,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.contract import SAMPLE_RATE
+from pipeline.datasets.assemble import TakeParts, assemble_take, whole_take
+from pipeline.datasets.options import IngestOptions
+from pipeline.datasets.processed import ProcessedTake, TakeIdentity, TakeWarning
 from pipeline.datasets.recipe import Recipe, register
-from pipeline.datasets.take import (
-    IngestOptions,
-    ProcessedTake,
-    SplitRange,
-    TakeIdentity,
-    TakeParts,
-    TakeWarning,
-    assemble_take,
-)
 from pipeline.errors import AudioError, BvhError, DatasetError, TextGridError
 from pipeline.formats.audio import load_audio
 from pipeline.formats.bvh import read_bvh
@@ -139,10 +133,9 @@ def process_genea2023_take(source: TakeSource, options: IngestOptions = IngestOp
     starts, ends, words = read_word_tsv(tsv)
     speaker = int(source.meta["speaker_id"])
     identity = TakeIdentity(source.take_id, "genea2023", speaker, f"ID_{speaker}", "english", True)
-    take = assemble_take(TakeParts(identity, source, bvh, str(bvh_path), GENEA2023, load_audio(wav, SAMPLE_RATE),
-                                   str(wav), starts, ends, words, str(tsv), warnings=warnings), options)
-    take.splits = [SplitRange(str(source.meta["split"]), 0.0, take.duration_s)]
-    return take
+    return assemble_take(TakeParts(identity, source, bvh, str(bvh_path), GENEA2023, load_audio(wav, SAMPLE_RATE),
+                                   str(wav), starts, ends, words, str(tsv), warnings=warnings), options,
+                         whole_take(str(source.meta["split"])))
 
 
 GENEA_2023 = register(Recipe(

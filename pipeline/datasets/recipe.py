@@ -2,12 +2,35 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from pipeline.datasets.take import IngestOptions, ProcessedTake
+from pipeline.datasets.options import IngestOptions
 from pipeline.formats.sources import Prepared, TakeSource
 from pipeline.motion.joint_maps import JointMap
+
+if TYPE_CHECKING:  # processed imports numpy: the registry stays cheap for the command line's checks
+    from pipeline.datasets.processed import ProcessedTake
+
+
+@dataclass(frozen=True)
+class Preset:
+    """`ingest --recipe NAME`: the ingest options that build another tool's database of a dataset."""
+
+    name: str
+    help: str  # which database it builds, for --help
+    # the options it sets (None: left as given); an option given as well must agree
+    split_rule: str | None = None
+    take_types: tuple[int, ...] | None = None
+    rotation_convention: str | None = None
+
+    def options(self) -> dict[str, object]:
+        """Option name -> the value it sets (take_types a list, as `--take-types` gives it)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("name", "help")}
+        if out["take_types"] is not None:
+            out["take_types"] = list(out["take_types"])
+        return {name: value for name, value in out.items() if value is not None}
 
 
 @dataclass(frozen=True)
@@ -32,12 +55,34 @@ class Recipe:
     # a take id -> its take type (BEAT names: the <type> digit, 0 English speech, 1 English conversation, ...),
     # what `ingest --take-types` filters on; None: the dataset's names carry no type
     take_type: Callable[[str], int | None] | None = None
+    presets: tuple[Preset, ...] = ()  # `ingest --recipe NAME` for this dataset
+    # the takes are SMPL-X: their skeletons get bone lengths from the model file `ingest --smplx-model` names;
+    # this says how to get one (for a message about a skeleton without them). None: the dataset takes none
+    smplx_model_help: str | None = None
 
     def check_split_rule(self, rule: str) -> str:
         """The rule if this dataset has it, else a ValueError listing the ones it has."""
         if rule not in self.split_rules:
             raise ValueError(f"dataset {self.name} has split rule(s) {', '.join(self.split_rules)}, not {rule!r}")
         return rule
+
+    def check_smplx_model(self, path: str | Path) -> Path:
+        """The SMPL-X model file, if this dataset reads one and it is there; else a ValueError or
+        FileNotFoundError."""
+        if self.smplx_model_help is None:
+            takers = [name for name, rec in RECIPES.items() if rec.smplx_model_help is not None]
+            raise ValueError(f"--smplx-model is for SMPL-X datasets ({', '.join(takers)}), not {self.name}")
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"SMPL-X model file {path} not found")
+        return Path(path)
+
+    def preset(self, name: str) -> Preset:
+        """This dataset's `--recipe NAME`, or a ValueError naming the datasets that have one of that name."""
+        for preset in self.presets:
+            if preset.name == name:
+                return preset
+        havers = [rec.name for rec in RECIPES.values() if any(p.name == name for p in rec.presets)]
+        raise ValueError(f"--recipe {name} is for {' or '.join(havers) or 'no'} folders, not {self.title}")
 
 
 def keep_take_types(rec: Recipe, found: Prepared, take_types: list[int] | None) -> Prepared:

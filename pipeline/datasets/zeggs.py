@@ -25,16 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.contract import SAMPLE_RATE
+from pipeline.datasets.assemble import TakeParts, assemble_take, whole_take
+from pipeline.datasets.options import IngestOptions
+from pipeline.datasets.processed import ProcessedTake, TakeIdentity, TakeWarning
 from pipeline.datasets.recipe import Recipe, register
-from pipeline.datasets.take import (
-    IngestOptions,
-    ProcessedTake,
-    SplitRange,
-    TakeIdentity,
-    TakeParts,
-    TakeWarning,
-    assemble_take,
-)
 from pipeline.errors import AudioError, BvhError, DatasetError
 from pipeline.formats.audio import load_audio
 from pipeline.formats.bvh import read_bvh
@@ -218,12 +212,10 @@ def process_zeggs_take(source: TakeSource, options: IngestOptions = IngestOption
     identity = TakeIdentity(source.take_id, "zeggs", SPEAKER_ID, "zeggs", "english", False,
                             str(source.meta.get("style", "unknown")).lower())
     none = np.zeros(0)
-    take = assemble_take(TakeParts(identity, source, bvh, str(bvh_path), BEAT_JOINTS, load_audio(wav, SAMPLE_RATE),
-                                   str(wav), none, none, [], None, warnings=warnings), options)
-    take.splits = [SplitRange(split, 0.0, take.duration_s)]
-    if rule != options.split_rule:  # the takes and splits rows say which rule their split came from
-        take.options = dataclasses.replace(options, split_rule=rule)
-    return take
+    # the takes and splits rows say which rule the split came from (style, when info.csv could not say)
+    stated = options if rule == options.split_rule else dataclasses.replace(options, split_rule=rule)
+    return assemble_take(TakeParts(identity, source, bvh, str(bvh_path), BEAT_JOINTS, load_audio(wav, SAMPLE_RATE),
+                                   str(wav), none, none, [], None, warnings=warnings), stated, whole_take(split))
 
 
 ZEGGS = register(Recipe(

@@ -26,6 +26,9 @@ class ModelConfig:
 
     # Keys that earlier versions wrote under another name: old checkpoints still load.
     RENAMED_KEYS: ClassVar[Mapping[str, str]] = {}
+    # Fields added after configs were first stored, with the value that reproduces what a stored config
+    # without the field was made with (which can differ from the field's default for new configs).
+    LEGACY_DEFAULTS: ClassVar[Mapping[str, Any]] = {}
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-type dict of every field (lists for tuples)."""
@@ -33,8 +36,9 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]):
-        """Inverse of `to_dict`; unknown keys raise ValueError, missing ones take their defaults."""
-        data = {cls.RENAMED_KEYS.get(k, k): v for k, v in data.items()}
+        """Inverse of `to_dict`; unknown keys raise ValueError, missing ones take their LEGACY_DEFAULTS value
+        if they have one, else the field's default."""
+        data = {**cls.LEGACY_DEFAULTS, **{cls.RENAMED_KEYS.get(k, k): v for k, v in data.items()}}
         known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
         unknown = set(data) - set(known)
         if unknown:

@@ -44,9 +44,9 @@ from pipeline.encoders.registry import (
     fit_trained_model,
     register,
 )
-from pipeline.evaluation.fgd import sequence_windows, window_starts
-from pipeline.evaluation.positions import UpperBodyChain, upper_body_chain, upper_body_positions
 from pipeline.motion.joint_maps import BEAT
+from pipeline.motion.positions import UpperBodyChain, upper_body_chain, upper_body_positions
+from pipeline.motion.windows import sequence_windows, window_starts
 
 LATENT = 32  # PoseEncoderConv's feature width, fixed by GENEA
 POSITION_DIM = 3 * (UPPER_BODY_JOINT_COUNT - 1)  # BEAT: 14 joints relative to Spine
@@ -149,7 +149,7 @@ def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor) -> torch.Tens
 
 def reference_positions(rotmat: np.ndarray, speaker: int) -> np.ndarray:
     """(F, 42) float32: the 14 upper-body joints relative to Spine on the reference speaker's skeleton."""
-    from pipeline.beat.skeleton import beat_skeleton
+    from pipeline.datasets.beat.skeleton import beat_skeleton
 
     sk = beat_skeleton(speaker)
     chain = upper_body_chain(sk.names, sk.parents, sk.offsets)

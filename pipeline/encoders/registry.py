@@ -3,8 +3,9 @@
 A kind (`gesture_vqvae`, `phase_pae`, `audio_units_mfcc`, `audio_units_vqwav2vec`, `text_minilm`) belongs to
 a group, the name `--kind` takes on the command line (`gesture`, `phase`, `audio`, `text`); a group with
 several kinds trains the one flagged `default` (vq-wav2vec for `audio`; MFCC units by name). The flows look
-kinds up here and never branch on their names. To add an encoder: write its module, end it with
-`register(EncoderKind(...))`, and list the module in `ENCODER_MODULES`.
+kinds up here and never branch on their names. To add an encoder: write its module (for a trained model,
+a package like `gesture_vqvae/`, whose `kind` module registers it), end it with `register(EncoderKind(...))`,
+and list the registering module in `ENCODER_MODULES`.
 """
 from __future__ import annotations
 
@@ -15,12 +16,13 @@ from typing import Any
 
 import numpy as np
 
-# Modules that register kinds, imported on first lookup (torch loads only when an encoder is needed).
+# Modules that register kinds, imported on first lookup (torch loads only when an encoder is needed); a kind
+# sorts by the module its `fit` is defined in, so each is the module that defines its kind's functions.
 ENCODER_MODULES = (
-    "pipeline.encoders.gesture_vqvae",
-    "pipeline.encoders.phase_pae",
+    "pipeline.encoders.gesture_vqvae.kind",
+    "pipeline.encoders.phase_pae.kind",
     "pipeline.encoders.mfcc_units",
-    "pipeline.encoders.vqwav2vec",
+    "pipeline.encoders.vqwav2vec.kind",
     "pipeline.encoders.text_minilm",
     "pipeline.encoders.fgd_autoencoder",
 )

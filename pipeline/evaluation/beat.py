@@ -44,8 +44,8 @@ from scipy.signal import argrelextrema
 from pipeline.contract import FPS, SAMPLE_RATE
 from pipeline.evaluation.common import MeanStd, ProtocolBase, check_positions
 from pipeline.evaluation.inputs import Reference, Sequences
-from pipeline.evaluation.positions import POSITION_JOINTS, joint_indices
 from pipeline.evaluation.reprgesture import beat_align_score
+from pipeline.motion.positions import POSITION_JOINTS, joint_indices
 
 # EMAGE's alignment keeps motion beats only where speed / mean speed exceeds this:
 # scripts/EMAGE_2024/utils/metric.py alignment.__init__, `self.threshold = 0.3`.
@@ -155,6 +155,7 @@ class BeatProtocol(ProtocolBase):
 
     name: ClassVar[str] = "beat"
     source: ClassVar[str] = "PantoMatrix/PantoMatrix scripts/EMAGE_2024 test.py + utils/metric.py"
+    needs_mean_speed: ClassVar[bool] = True  # BeatAlign's speeds are normalised by the database's (joint_beats)
     columns: ClassVar[tuple[tuple[str, str, int], ...]] = (
         ("beat_align", "BeatAlign", 3), ("l1div", "L1div (m)", 3), ("srgr", "SRGR", 3))
 

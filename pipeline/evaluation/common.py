@@ -94,6 +94,9 @@ class ProtocolBase:
     name: ClassVar[str]
     source: ClassVar[str]  # the public code whose definitions it follows
     columns: ClassVar[tuple[tuple[str, str, int], ...]]  # (metric key, header, decimals) in table order
+    # it reads Reference.mean_speed (each joint's mean speed over the database split), which costs a pass over
+    # the training poses: computed only when a chosen protocol says so
+    needs_mean_speed: ClassVar[bool] = False
 
     def params(self) -> dict[str, Any]:
         """Every parameter, JSON-ready (tuples as lists), with the protocol's name and source, and the values

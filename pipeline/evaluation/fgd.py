@@ -1,9 +1,9 @@
 """Fréchet gesture distance: the Fréchet distance between Gaussians fitted to two sets of motion windows.
 
 GENEA's FGD (genea_numerical_evaluations/FGD, after Yoon et al. 2020): windows of n frames are cut from each
-sequence with a stride of n // 2, normalised by the training data's per-dimension mean and std, and
-embedded by the autoencoder's encoder; FGD is the Fréchet distance of the generated and the real features
-(feature space), or of the normalised windows themselves, flattened (raw space):
+sequence with a stride of n // 2 (pipeline/motion/windows.py), normalised by the training data's per-dimension
+mean and std, and embedded by the autoencoder's encoder; FGD is the Fréchet distance of the generated and the
+real features (feature space), or of the normalised windows themselves, flattened (raw space):
 
     d^2 = |mu_1 - mu_2|^2 + Tr(S_1 + S_2 - 2 (S_1 S_2)^(1/2))
 
@@ -73,21 +73,3 @@ def _clamped(total: float, cross: float) -> float:
     """total - cross, with a difference within rounding of zero reported as 0 (identical sets)."""
     d = float(total - cross)
     return 0.0 if abs(d) < ROUNDING * max(abs(total), 1.0) else d
-
-
-def window_starts(n_frames: int, window: int, stride: int) -> np.ndarray:
-    """Start frames of the windows of one sequence: 0, stride, ... while a whole window fits."""
-    if window < 1 or stride < 1:
-        raise ValueError(f"window and stride must be positive, got {window} and {stride}")
-    # GENEA's make_tensor uses range(0, F - n, stride), which drops a last window that ends exactly at F.
-    return np.arange(0, max(n_frames - window + 1, 0), stride)
-
-
-def sequence_windows(sequence: np.ndarray, window: int, stride: int) -> np.ndarray:
-    """(W, window, D) windows of one (F, D) sequence (a strided view copied once)."""
-    s = np.asarray(sequence)
-    starts = window_starts(s.shape[0], window, stride)
-    if starts.size == 0:
-        return np.empty((0, window, *s.shape[1:]), dtype=s.dtype)
-    view = np.lib.stride_tricks.sliding_window_view(s, window, axis=0)  # (F - window + 1, D, window)
-    return np.moveaxis(view[starts], -1, 1).copy()

@@ -40,7 +40,7 @@ from pipeline.evaluation.common import (
 )
 from pipeline.evaluation.fgd import sample_frechet_distance
 from pipeline.evaluation.inputs import Reference, Sequences
-from pipeline.evaluation.positions import POSITION_JOINTS, joint_indices
+from pipeline.motion.positions import POSITION_JOINTS, joint_indices
 
 # GENEA drops coordinates whose std is at most this before CCA (a fixed joint has no correlation):
 # genea_numerical_evaluations cca.py, calculate_CCA_score: `np.where(std_of_array_one > 1e-8)`.

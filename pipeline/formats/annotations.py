@@ -1,4 +1,4 @@
-"""Read BEAT semantic (.txt, TAB) and emotion (.csv, comma) label files as arrays."""
+"""Read and write BEAT semantic (.txt, TAB) and emotion (.csv, comma) label files as arrays."""
 from __future__ import annotations
 
 import csv
@@ -164,3 +164,27 @@ def read_emotion_labels(path: str | Path) -> LabelIntervals:
             path, f"emotion score {labels.scores[k]:g} outside {lo:g}-{hi:g}", line=rows.lines[k]
         )
     return labels
+
+
+def _decimal(x: float) -> str:
+    """Shortest decimal text of a label time or score to the millisecond ("2.5", "0.125", "3.0")."""
+    text = f"{x:.3f}".rstrip("0")
+    return text + "0" if text.endswith(".") else text
+
+
+def write_semantic_labels(path: str | Path, labels: LabelIntervals) -> None:
+    """Write a BEAT semantic label file: type, start, end, duration, score[, keywords] per line (TAB)."""
+    lines = []
+    for label, start, end, score, keywords in zip(labels.labels, labels.starts, labels.ends, labels.scores,
+                                                  labels.keywords):
+        fields = [label, _decimal(start), _decimal(end), _decimal(end - start), _decimal(score)]
+        # rows without keywords (beats, habits) end after the score, with no trailing TAB
+        lines.append("\t".join(fields + ([keywords] if keywords else [])) + "\n")
+    Path(path).write_text("".join(lines), encoding="utf-8")
+
+
+def write_emotion_labels(path: str | Path, labels: LabelIntervals) -> None:
+    """Write a BEAT emotion label file: name, start, end, duration, score per line (comma; scores are ids 0-7)."""
+    lines = [",".join([label, _decimal(start), _decimal(end), _decimal(end - start), str(int(score))]) + "\n"
+             for label, start, end, score in zip(labels.labels, labels.starts, labels.ends, labels.scores)]
+    Path(path).write_text("".join(lines), encoding="utf-8")

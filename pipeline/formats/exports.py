@@ -3,28 +3,23 @@
 Pure: sequences arrive as arrays (warehouse/exports.py gathers them) and leave as files. Every key, shape, dtype
 and unit of the npz and HDF5 layouts is listed in README ("Exports"); the BEAT2 layout is BEAT2's own
 (`smplxflame_30/`, `wave16k/`, `textgrid/`, `train_test_split.csv`), so that `ingest --dataset beat2` and BEAT2's
-loaders read it back.
+loaders read it back. The formats' registry (names, what --out is, whole takes or sequences) is
+pipeline/formats/export_formats.py.
 """
 from __future__ import annotations
 
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from pipeline.contract import FPS, SAMPLE_RATE
 from pipeline.formats.audio import write_wav
-from pipeline.formats.smplx import SMPLX_JOINTS, SmplxMotion, write_smplx_motion
+from pipeline.formats.smplx import SmplxMotion, write_smplx_motion
 from pipeline.formats.textgrid import IntervalTier, TextGrid, write_textgrid
-from pipeline.motion.joint_maps import JointMap
-from pipeline.motion.kinematics import joint_columns
-from pipeline.motion.resample import resample_motion
-from pipeline.motion.rotations import euler_to_matrix
-from pipeline.motion.upper_body import rotmat_to_motion
 
-FORMATS = ("npz", "h5", "beat2")
 LAYOUT_NAME = "gesturedb-export"
 LAYOUT_VERSION = 1
 MANIFEST = "manifest.csv"
@@ -33,7 +28,20 @@ ENCODER_GROUPS = ("gesture", "phase", "audio", "text")  # the encoders a sequenc
 PHASE_KEYS = ("phase", "frequency", "amplitude", "offset")
 BEAT2_SPLIT_CSV = "train_test_split.csv"
 BEAT2_SPLIT_TYPES = ("train", "val", "test", "additional")  # what BEAT2's csv (and its loaders) accept
-_CM_PER_M = 100.0
+
+
+class NamedJoints(Protocol):
+    """What a layout writes of a joint map (pipeline.motion.joint_maps.JointMap is one): formats sit below motion,
+    so they name the fields they read rather than import the class."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def joints(self) -> tuple[str, ...]: ...  # BEAT names of the upper-body joints the poses hold
+
+    @property
+    def source_joints(self) -> tuple[str, ...]: ...  # the same joints as the dataset names them
 
 
 @dataclass
@@ -45,7 +53,7 @@ class ExportSequence:
     split: str
     start_frame: int  # first 60 fps frame of the range in its take
     poses: np.ndarray  # (F, 9 J) float32 row-major local rotation matrices
-    joint_map: JointMap
+    joint_map: NamedJoints
     audio: np.ndarray  # (S,) float32 at SAMPLE_RATE, the range's samples
     word_start: np.ndarray  # (W,) float64 seconds from the range start
     word_end: np.ndarray
@@ -183,36 +191,7 @@ def h5_manifest_path(path: Path) -> Path:
 
 
 # ---------------------------------------------------------------- BEAT2
-
-def smplx_motion_from_poses(poses: np.ndarray, joint_map: JointMap, names: list[str],
-                            channels: list[tuple[str, ...]], reference_row: np.ndarray, convention: str = "physical",
-                            fps: float = FPS) -> SmplxMotion:
-    """Stored SMPL-X poses as a BEAT2 archive: the mapped joints from the matrices, the rest at the reference frame.
-
-    `names`, `channels` and `reference_row` are the take's skeleton (BEAT2's archives ingest as a BVH-shaped motion
-    on the SMPL-X tree, see pipeline/datasets/beat2.py: Euler degrees, root translation in cm). Every other joint
-    and the root translation keep their reference values; `fps` below the contract's rate resamples the motion.
-    """
-    missing = [j for j in SMPLX_JOINTS if j not in names]
-    if missing:
-        raise ValueError(f"the skeleton is not SMPL-X's: it lacks {', '.join(missing[:5])}"
-                         + (f" and {len(missing) - 5} more" if len(missing) > 5 else ""))
-    motion = rotmat_to_motion(poses, names, channels, reference_row, convention, joint_map)
-    if fps != FPS:
-        motion = resample_motion(motion, channels, FPS, fps)
-    cols = joint_columns(channels)
-    n = motion.shape[0]
-    rotvecs = np.zeros((n, len(SMPLX_JOINTS), 3))
-    for k, joint in enumerate(SMPLX_JOINTS):  # a loop over the 55 joints, vectorised over frames
-        jc = cols[names.index(joint)]
-        if jc.rotation_order:
-            mats = euler_to_matrix(motion[:, list(jc.rotation_columns)], jc.rotation_order)
-            rotvecs[:, k] = Rotation.from_matrix(mats).as_rotvec()
-    root = cols[names.index(SMPLX_JOINTS[0])]
-    trans = np.zeros((n, 3))
-    trans[:, list(root.position_axes)] = motion[:, list(root.position_columns)] / _CM_PER_M
-    return SmplxMotion(rotvecs=rotvecs, trans=trans, betas=np.zeros(0), fps=float(fps))
-
+# (the archive of a take's stored poses is made in pipeline/motion/smplx_poses.py: it needs the motion stage)
 
 def word_tier(starts: np.ndarray, ends: np.ndarray, words: list[str], duration_s: float) -> IntervalTier:
     """A `words` IntervalTier covering [0, duration_s]: the words, empty intervals in the gaps between them."""

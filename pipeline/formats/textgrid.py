@@ -4,11 +4,11 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NoReturn
 
 import numpy as np
 
 from pipeline.errors import TextGridError
+from pipeline.formats.praat_text import PraatTokens
 
 
 @dataclass
@@ -47,102 +47,18 @@ class TextGrid:
     source: str = field(default="<string>", compare=False)
 
 
-# Praat's text reader only looks at numbers, quoted strings and <flags>; everything else
-# ("xmin =", "intervals [3]:", "item []:") is decoration, so long and short formats
-# collapse to the same token stream.
-_TOKEN = re.compile(
-    r"""
-    "(?P<s>(?:[^"]|"")*)"                             # string; "" is an escaped quote
-  | (?P<n>[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)(?![\w.])
-  | <(?P<f>exists|absent)>
-  | (?P<q>")                                          # a quote never closed
-  | (?P<bad>[-+.\d][\w.+-]*)                          # digits that are not a number
-  | ![^\n]*                                           # comment to end of line
-  | [A-Za-z_][\w?]*                                   # keys such as xmin, tiers?, intervals
-  | \[\s*\d*\s*\]                                     # indices such as [1], []
-  | \S                                                # '=', ':' and other punctuation
-    """,
-    re.VERBOSE,
-)
-_KIND_NAMES = {"s": "a quoted string", "n": "a number", "f": "<exists>/<absent>"}
 _HEADER = re.compile(r'\s*File\s+type\s*=\s*"(?P<type>[^"]*)"')
-_INTERVAL_RUN = re.compile(r"(?:nns)*")
-_POINT_RUN = re.compile(r"(?:ns)*")
+_INTERVAL_RUN = re.compile(r"(?:nns)*")  # (xmin, xmax, text) records
+_POINT_RUN = re.compile(r"(?:ns)*")  # (time, mark) records
 
 
-class _Tokens:
-    """Cursor over the token stream: kinds as one string ('s', 'n', 'f'), raw values, offsets."""
-
-    def __init__(self, text: str, source: str):
-        self.text = text
-        self.source = source
-        kinds: list[str] = []
-        values: list[str] = []
-        offsets: list[int] = []
-        for m in _TOKEN.finditer(text):
-            kind = m.lastgroup
-            if kind is None:
-                continue
-            if kind == "q":
-                self.fail("unterminated quoted string", m.start())
-            if kind == "bad":
-                self.fail(f"malformed number {m.group(kind)!r}", m.start())
-            kinds.append(kind)
-            values.append(m.group(kind))
-            offsets.append(m.start())
-        self.kinds = "".join(kinds)
-        self.values = values
-        self.offsets = offsets
-        self.i = 0
-
-    def line_of(self, offset: int) -> int:
-        """1-based line number of a character offset."""
-        return self.text.count("\n", 0, offset) + 1
-
-    def fail(self, message: str, offset: int | None = None) -> NoReturn:
-        """Raise TextGridError at `offset` (default: the current token)."""
-        if offset is None:
-            offset = self.offsets[self.i] if self.i < len(self.offsets) else len(self.text)
-        raise TextGridError(self.source, message, line=self.line_of(offset))
-
-    def take(self, kind: str, what: str) -> str:
-        """Consume one token of `kind`, naming `what` was expected if it is not there."""
-        if self.i >= len(self.kinds):
-            self.fail(f"file ends where {what} ({_KIND_NAMES[kind]}) was expected")
-        if self.kinds[self.i] != kind:
-            found = self.values[self.i]
-            self.fail(f"expected {what} ({_KIND_NAMES[kind]}), found {found!r}")
-        self.i += 1
-        return self.values[self.i - 1]
-
-    def number(self, what: str) -> float:
-        """Consume a number."""
-        return float(self.take("n", what))
-
-    def string(self, what: str) -> str:
-        """Consume a quoted string, undoing the doubled-quote escape."""
-        return self.take("s", what).replace('""', '"')
-
-    def count(self, what: str) -> int:
-        """Consume a non-negative integer count."""
-        value = self.number(what)
-        if value < 0 or not value.is_integer():
-            self.i -= 1
-            self.fail(f"{what} must be a non-negative integer, found {value:g}")
-        return int(value)
-
-    def run(self, pattern: re.Pattern[str], width: int) -> int:
-        """How many records of `width` tokens matching `pattern` follow the cursor."""
-        return (pattern.match(self.kinds, self.i).end() - self.i) // width
-
-
-def _check_domain(tok: _Tokens, xmin: float, xmax: float, what: str, offset: int) -> None:
+def _check_domain(tok: PraatTokens, xmin: float, xmax: float, what: str, offset: int) -> None:
     """Fail when a time domain runs backwards."""
     if xmin > xmax:
         tok.fail(f"{what} has xmin {xmin:g} > xmax {xmax:g}", offset)
 
 
-def _read_intervals(tok: _Tokens, name: str, size: int, xmin: float, xmax: float) -> IntervalTier:
+def _read_intervals(tok: PraatTokens, name: str, size: int, xmin: float, xmax: float) -> IntervalTier:
     """Slice `size` (xmin, xmax, text) triples off the stream in one go."""
     have = tok.run(_INTERVAL_RUN, 3)
     if have != size:
@@ -163,7 +79,7 @@ def _read_intervals(tok: _Tokens, name: str, size: int, xmin: float, xmax: float
     return IntervalTier(name, starts, ends, labels, xmin, xmax)
 
 
-def _read_points(tok: _Tokens, name: str, size: int, xmin: float, xmax: float) -> PointTier:
+def _read_points(tok: PraatTokens, name: str, size: int, xmin: float, xmax: float) -> PointTier:
     """Slice `size` (time, mark) pairs off the stream in one go."""
     have = tok.run(_POINT_RUN, 2)
     if have != size:
@@ -185,7 +101,7 @@ def parse_textgrid(text: str, source: str = "<string>") -> TextGrid:
         found = f" (File type {header['type']!r})" if header else ""
         message = f'not a Praat text TextGrid: no File type = "ooTextFile" header{found}'
         raise TextGridError(source, message, line=1)
-    tok = _Tokens(text, source)
+    tok = PraatTokens(text, source)
     if not tok.kinds.startswith("ss"):
         tok.fail("no Object class line after the File type header")
     if tok.values[1] != "TextGrid":
@@ -270,6 +186,17 @@ def word_intervals(tg: TextGrid, tier: str = "words") -> tuple[np.ndarray, np.nd
     words = [label.strip() for label in found.labels]
     keep = np.fromiter((bool(w) for w in words), dtype=bool, count=len(words))
     return found.starts[keep].copy(), found.ends[keep].copy(), [w for w in words if w]
+
+
+def contiguous_tier(name: str, intervals: tuple[np.ndarray, np.ndarray, list[str]], xmax: float) -> IntervalTier:
+    """An IntervalTier covering [0, xmax]: `intervals` (starts, ends, labels) with empty marks in the gaps."""
+    starts, ends, labels = intervals
+    # Snap to microseconds so boundaries written and re-read compare equal.
+    s, e = np.round(starts, 6), np.round(ends, 6)
+    edges = np.concatenate([[0.0], np.ravel(np.column_stack([s, e])), [xmax]])
+    marks = [mark for pair in zip([""] * len(labels), labels) for mark in pair] + [""]
+    keep = np.diff(edges) > 1e-9  # drop zero-length gaps between abutting intervals
+    return IntervalTier(name, edges[:-1][keep], edges[1:][keep], [mark for mark, k in zip(marks, keep) if k])
 
 
 def _num(x: float) -> str:

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from functools import cached_property
 
 import numpy as np
 
@@ -14,6 +14,7 @@ from pipeline.contract import (
     STEPS_PER_WINDOW,
     UNITS_PER_GROUP,
 )
+from pipeline.search.taps import window_taps
 
 PHASE_VALUES = 2 * PHASE_CHANNELS  # per frame: 8 phases, then 8 amplitudes
 # The arrays of a MatchingDatabase and the dtypes __post_init__ gives them.
@@ -23,7 +24,10 @@ _STORED_DTYPES = {"codes": np.int16, "audio_units": np.int16, "text": np.float32
 
 @dataclass
 class MatchingDatabase:
-    """Per 4 s window: codes, units, text contexts, phase and provenance; per code: signature, frequency."""
+    """Per 4 s window: codes, units, text contexts, phase and provenance; per code: signature, frequency.
+
+    The arrays must not be mutated after construction: what is derived from them (`position_taps`) is
+    built once, on first use, and kept."""
 
     codes: np.ndarray  # (W, 30) int16
     audio_units: np.ndarray  # (W, 398, 2) int16, values in [0, 320)
@@ -33,8 +37,6 @@ class MatchingDatabase:
     start_s: np.ndarray  # (W,) float64
     signatures: np.ndarray  # (n_codes, K) float32
     code_frequency: np.ndarray  # (n_codes,) float64
-    # Derived arrays (tap symbols) cached on first use; the arrays above must not be mutated.
-    _cache: dict[Any, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.codes = np.ascontiguousarray(self.codes, dtype=np.int16)
@@ -53,7 +55,6 @@ class MatchingDatabase:
         layout, text already L2-normalised, so not converted or normalised again (normalising twice is not
         exact in float32); shapes and value ranges are still checked."""
         db = cls.__new__(cls)
-        db._cache = {}
         for name, dtype in _STORED_DTYPES.items():
             value = arrays[name]
             if name != "take_ids" and (value.dtype != dtype or not value.flags.c_contiguous):
@@ -76,6 +77,11 @@ class MatchingDatabase:
     def text_dim(self) -> int:
         """Length of one text-context embedding."""
         return int(self.text.shape[-1])
+
+    @cached_property
+    def position_taps(self) -> np.ndarray:
+        """(W, 30, 11) int32 audio tap symbols of every code position of every window (built on first use)."""
+        return window_taps(self.audio_units)
 
     def _validate(self) -> None:
         w = self.codes.shape[0] if self.codes.ndim == 2 else -1

@@ -88,13 +88,7 @@ except ImportError:  # pragma: no cover - exercised only where rapidfuzz is miss
     _rf_process = None
     _rf_levenshtein = None
 
-from pipeline.contract import (
-    CODES_PER_WINDOW,
-    N_TAPS,
-    STEPS_PER_WINDOW,
-    TAP_OFFSETS,
-    UNITS_PER_GROUP,
-)
+from pipeline.contract import CODES_PER_WINDOW, N_TAPS, UNITS_PER_GROUP
 from pipeline.search.data import PHASE_VALUES, MatchingDatabase, SearchQuery, SearchResult, normalise_rows
 from pipeline.search.options import MODES, TIE_RULES, SearchOptions
 from pipeline.search.ranks import Ranks, best, rank
@@ -107,6 +101,7 @@ from pipeline.search.steps import (
     released_seed,
     step_grid,
 )
+from pipeline.search.taps import positions_per_window, query_taps
 from pipeline.search.ties import decided_by_tie
 
 __all__ = [
@@ -136,44 +131,9 @@ _GRID = float(2 ** 30)
 # Taps
 
 
-def positions_per_window(step_codes: int = 4) -> int:
-    """Database code positions per window: 0 .. 29 - step_codes (26 for 4 codes, as QPGesture scans)."""
-    return CODES_PER_WINDOW - step_codes
-
-
-def _unit_index(code_position: np.ndarray) -> np.ndarray:
-    return (np.asarray(code_position) * STEPS_PER_WINDOW) // CODES_PER_WINDOW
-
-
-def _window_symbols(audio_units: np.ndarray) -> np.ndarray:
-    """(W, 398) symbols g0 * 320 + g1 framed by TAP_REACH taps' worth of zero padding."""
-    sym = audio_units[..., 0].astype(np.int32) * UNITS_PER_GROUP + audio_units[..., 1]
-    pad = int(TAP_OFFSETS[-1])
-    return np.pad(sym, ((0, 0), (pad, pad)))
-
-
-def _taps_at(audio_units: np.ndarray, windows: np.ndarray, code_positions: np.ndarray) -> np.ndarray:
-    padded = _window_symbols(audio_units)
-    columns = _unit_index(code_positions)[:, None] + TAP_OFFSETS[None, :] + int(TAP_OFFSETS[-1])
-    return padded[np.asarray(windows)[:, None], columns]
-
-
-def query_taps(audio_units: np.ndarray, n_codes: int | None = None) -> np.ndarray:
-    """(Nq, 11) int32 tap symbols of every query code q (window q // 30, position q % 30)."""
-    audio_units = np.asarray(audio_units)
-    n = audio_units.shape[0] * CODES_PER_WINDOW if n_codes is None else int(n_codes)
-    q = np.arange(n)
-    return _taps_at(audio_units, q // CODES_PER_WINDOW, q % CODES_PER_WINDOW)
-
-
 def database_taps(db: MatchingDatabase, step_codes: int = 4) -> np.ndarray:
-    """(W * 26, 11) int32 tap symbols of every database position, row w * 26 + p (cached)."""
-    key = ("taps", step_codes)
-    if key not in db._cache:
-        n_pos = positions_per_window(step_codes)
-        flat = np.arange(db.n_windows * n_pos)
-        db._cache[key] = _taps_at(db.audio_units, flat // n_pos, flat % n_pos)
-    return db._cache[key]
+    """(W * n_pos, 11) int32 tap symbols of every database position a search scans, row w * n_pos + p."""
+    return db.position_taps[:, :positions_per_window(step_codes)].reshape(-1, N_TAPS)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -307,12 +267,12 @@ def _row_blocks(n_rows: int, n_cols: int) -> range:
 
 
 def _audio_table(
-    db: MatchingDatabase, query: SearchQuery, steps: np.ndarray, index: _PositionIndex, step_codes: int,
-    tie_rank: str = "min",
+    db: MatchingDatabase, query: SearchQuery, steps: np.ndarray, index: _PositionIndex, tie_rank: str = "min"
 ) -> _TermTable:
     q_taps = query_taps(query.audio_units, query.n_codes)[steps]
     unique, inverse = np.unique(q_taps, axis=0, return_inverse=True)  # silence repeats one row
-    db_taps = database_taps(db, step_codes)[index.flat]
+    window, position = np.divmod(index.flat, index.n_pos)
+    db_taps = db.position_taps[window, position]  # the taps of every usable position, in code-sorted order
     n = len(index.flat)
     best_key = np.empty((len(unique), len(index.starts)), dtype=np.int64)
     # int32 keys (4x less memory traffic) unless (N_TAPS + 1) * n could overflow them
@@ -725,7 +685,7 @@ def search(
     if plan.ran_as == "random":
         return _random_search(db, usable, q, k, options, n_out, plan)
     index = _position_index(db, usable, options.step_codes)
-    audio = _audio_table(db, query, q, index, options.step_codes, options.tie_rank) if plan.audio else None
+    audio = _audio_table(db, query, q, index, options.tie_rank) if plan.audio else None
     text = _text_table(db, query, q, index, options.tie_rank) if plan.text else None
     coin = plan.ran_as == "no_phase" and options.no_phase_rule == "coin"
     seeded = options.first_step == "random_seed"

@@ -240,7 +240,7 @@ def test_bench_runs_tiny_without_shared(bench, tmp_path, prefect_harness):
         assert summary["motion"] == "demo"
         check_preview(summary, out)
     if bench == "parse_bvh.py":  # the packaged BEAT skeleton stands in for the shared fixture
-        assert "skeleton: pipeline.beat.skeleton.beat_skeleton(2) (no shared fixture)" in out
+        assert "skeleton: pipeline.datasets.beat.skeleton.beat_skeleton(2) (no shared fixture)" in out
         check_parse_bvh(summary, out)
     if bench == "search.py":
         check_search(summary, out)

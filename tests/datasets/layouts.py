@@ -26,12 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.beat.skeleton import beat_skeleton
 from pipeline.contract import SAMPLE_RATE
-from pipeline.demo.corpus import Intervals, _contiguous_tier
+from pipeline.datasets.beat.skeleton import beat_skeleton
+from pipeline.demo.speech import Intervals
 from pipeline.formats.audio import write_wav
 from pipeline.formats.bvh import Bvh, write_bvh
-from pipeline.formats.textgrid import TextGrid, write_textgrid
+from pipeline.formats.textgrid import TextGrid, contiguous_tier, write_textgrid
 
 __all__ = [
     "BEAT2_DIR",
@@ -256,7 +256,7 @@ def _write_beat2_take(base: Path, take: str, seconds: float, seed: int) -> None:
     write_wav(base / "wave16k" / f"{take}.wav", _render_speech(speech_rng, words, seconds, SAMPLE_RATE),
               SAMPLE_RATE, "PCM_16")
     write_textgrid(base / "textgrid" / f"{take}.TextGrid",
-                   TextGrid(0.0, seconds, {"words": _contiguous_tier("words", words, seconds)}))
+                   TextGrid(0.0, seconds, {"words": contiguous_tier("words", words, seconds)}))
 
 
 def write_beat2(root: str | Path, takes: tuple[tuple[str, float, str], ...] = BEAT2_TAKES, seed: int = 0) -> Path:

@@ -18,14 +18,14 @@ from pathlib import Path
 
 import pytest
 
-from gesturedb.cli import ingest as cli_ingest
+from gesturedb.cli import dataset_options
 from pipeline.datasets import detect_recipe, detection_scores, recipe, recipes
 from pipeline.datasets.genea2023 import read_metadata
-from pipeline.datasets.take import IngestOptions
+from pipeline.datasets.options import IngestOptions
 from pipeline.datasets.zeggs import read_info
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
 from pipeline.errors import DatasetError
-from pipeline.formats.sources import source_hashes
+from pipeline.formats.fingerprints import source_hashes
 from tests.conftest import shared_path
 from tests.datasets.layouts import (
     GENEA_METADATA_HEADER,
@@ -42,9 +42,9 @@ def _names(prepared, root: Path) -> list[str]:
 
 
 def test_the_cli_lists_the_recipes_datasets_and_split_rules():
-    # gesturedb/cli/ingest.py writes them out to stay free of imports; they must be the recipes' own
-    assert cli_ingest.DATASETS == tuple(recipes())
-    assert set(cli_ingest.SPLIT_RULES) == {r for rec in recipes().values() for r in rec.split_rules}
+    # gesturedb/cli/dataset_options.py reads them from the registry when asked; they are the recipes' own
+    assert tuple(dataset_options.dataset_names()) == tuple(recipes())
+    assert set(dataset_options.split_rule_names()) == {r for rec in recipes().values() for r in rec.split_rules}
     assert recipe("zeggs").split_rules == ("info", "style")  # ZEGGS' own split first: the default
 
 

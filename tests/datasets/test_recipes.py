@@ -161,10 +161,10 @@ def test_genea_takes_are_both_agents_split_by_folder_with_metadata_speakers(gene
 
 
 def test_genea_positions_hang_the_arms_through_scapula_and_twist_joints(genea):
-    from pipeline.evaluation.positions import upper_body_chain, upper_body_positions
     from pipeline.formats.bvh import read_bvh
     from pipeline.motion.joint_maps import GENEA2023
     from pipeline.motion.kinematics import forward_kinematics, joint_columns
+    from pipeline.motion.positions import upper_body_chain, upper_body_positions
     from pipeline.motion.upper_body import upper_body_rotmat
 
     src = genea[0]
@@ -241,7 +241,7 @@ def test_a_second_dataset_is_refused_by_a_warehouse_of_another(zeggs, genea, cap
 
 def test_the_overlap_rule_cuts_pads_or_refuses_a_take_whose_audio_runs_long(tmp_path):
     from pipeline.datasets import recipe
-    from pipeline.datasets.take import IngestOptions
+    from pipeline.datasets.options import IngestOptions
     from pipeline.errors import AlignmentError
 
     src = write_zeggs(tmp_path, takes=(("001_Neutral_0_x_1_0", 3.0),))
@@ -273,9 +273,9 @@ def test_beat2_without_a_body_model_says_how_to_get_positions(beat2, tmp_path, c
 def test_the_fgd_autoencoder_of_another_joint_map_uses_its_speakers_bone_lengths(genea):
     from flows.train import run_train
     from pipeline.encoders.fgd_autoencoder import config_positions
-    from pipeline.evaluation.positions import upper_body_chain, upper_body_positions
     from pipeline.formats.bvh import read_bvh
     from pipeline.motion.joint_maps import GENEA2023
+    from pipeline.motion.positions import upper_body_chain, upper_body_positions
     from warehouse.features import load_poses
     from warehouse.models import load_encoder
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from pipeline.beat.skeleton import beat_skeleton
+from pipeline.datasets.beat.skeleton import beat_skeleton
 from pipeline.encoders.fgd_autoencoder import (
     EmbeddingNet,
     FGDConfig,

@@ -12,7 +12,8 @@ from pipeline.encoders.gesture_vqvae import EMACodebook, GestureVQVAE, VQVAEConf
 from pipeline.encoders.phase_pae import PAEConfig, PeriodicAutoencoder, pae_loss, train_pae, window_times
 from pipeline.encoders.registry import TrainingSet, TrainRequest, apply_options, profile_config
 from pipeline.encoders.released import pose_training_inputs, steps_per_epoch, with_mirrors
-from pipeline.encoders.vqwav2vec_train import VqWav2VecTrainConfig, gumbel_temperature
+from pipeline.encoders.vqwav2vec import VqWav2VecTrainConfig
+from pipeline.encoders.vqwav2vec.train import gumbel_temperature
 from pipeline.motion.joint_maps import BEAT, UPPER_BODY_JOINTS
 from pipeline.motion.mirror import lateral_axis, mirror_poses
 from pipeline.motion.rotations import euler_to_matrix
@@ -108,7 +109,7 @@ def test_mirror_doubles_the_training_windows():
 
 
 def _beat_skeleton():
-    from pipeline.beat.skeleton import beat_skeleton
+    from pipeline.datasets.beat.skeleton import beat_skeleton
 
     s = beat_skeleton(2)
     return SimpleNamespace(skeleton_id="beat-2", names=list(s.names), offsets=s.offsets, channels=list(s.channels),

@@ -11,12 +11,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from pipeline.contract import AUDIO_HOP, AUDIO_RECEPTIVE_FIELD, STEPS_PER_WINDOW
-from pipeline.encoders import vqwav2vec
 from pipeline.encoders.audio_windows import step_count
 from pipeline.encoders.vqwav2vec import (
     CheckpointError,
     VqWav2Vec,
     VqWav2VecConfig,
+    checkpoint,
     encode_units_vqwav2vec,
     load_vqwav2vec,
 )
@@ -109,7 +109,7 @@ def test_refuses_pickled_objects_without_trust(tmp_path: Path) -> None:
 def test_namespace_and_numpy_need_only_weights_only_with_trust(tmp_path: Path, monkeypatch) -> None:
     path = make_random_checkpoint(tmp_path / "official_like.pt", channels=SMALL)
     # the restricted unpickler is the last resort; Namespace + numpy scalars must not need it
-    monkeypatch.setattr(vqwav2vec, "_RestrictedPickleModule", None)
+    monkeypatch.setattr(checkpoint, "_RestrictedPickleModule", None)
     assert load_vqwav2vec(path, trust_checkpoint=True).config.vq_type == "gumbel"
 
 

@@ -8,18 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.demo.corpus import DemoTake, synthesize_take
+from pipeline.demo.take import DemoTake, synthesize_take
 from pipeline.encoders.registry import pack_checkpoint
 from pipeline.encoders.unit_report import phone_scores, step_times
-from pipeline.encoders.vqwav2vec import encode_units_vqwav2vec, load_vqwav2vec
-from pipeline.encoders.vqwav2vec_train import (
-    VqWav2VecTrainConfig,
-    context_prediction_loss,
-    gumbel_temperature,
-    learning_rate,
-    sample_negatives,
-    train_vqwav2vec,
-)
+from pipeline.encoders.vqwav2vec import VqWav2VecTrainConfig, encode_units_vqwav2vec, load_vqwav2vec
+from pipeline.encoders.vqwav2vec.train import gumbel_temperature, learning_rate, train_vqwav2vec
+from pipeline.encoders.vqwav2vec.trainer import context_prediction_loss, sample_negatives
 from tests.encoders.vqwav2vec_fixtures import official_shapes
 
 TINY = replace(VqWav2VecTrainConfig.small(), steps=120, warmup_steps=10, batch_size=4)  # the small profile, shorter

@@ -1,10 +1,10 @@
-"""Fréchet distances against closed forms, the low-rank route against an eigenvalue route, and GENEA's windows."""
+"""Fréchet distances against closed forms, the low-rank route against an eigenvalue route."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pipeline.evaluation.fgd import frechet_distance, sample_frechet_distance, sequence_windows, window_starts
+from pipeline.evaluation.fgd import frechet_distance, sample_frechet_distance
 
 
 def test_one_dimensional_gaussians():
@@ -50,12 +50,3 @@ def test_gaussian_samples_approach_the_closed_form():
     x = rng.normal(0.0, 1.0, size=(40000, 2))
     y = rng.normal([3.0, 0.0], [2.0, 1.0], size=(40000, 2))
     assert sample_frechet_distance(x, y) == pytest.approx(9.0 + 1.0, abs=0.1)  # 3^2 + (2 - 1)^2
-
-
-def test_windows_every_stride_while_a_window_fits():
-    assert window_starts(10, 4, 2).tolist() == [0, 2, 4, 6]  # 6..9 is the last whole window
-    assert window_starts(3, 4, 2).tolist() == []
-    seq = np.arange(20.0).reshape(10, 2)
-    win = sequence_windows(seq, 4, 3)
-    assert win.shape == (3, 4, 2) and win[1, 0].tolist() == [6.0, 7.0] and win[2, -1].tolist() == [18.0, 19.0]
-    assert sequence_windows(seq[:2], 4, 2).shape == (0, 4, 2)

@@ -21,8 +21,8 @@ from pipeline.evaluation.genea import (
     selected_histogram,
 )
 from pipeline.evaluation.inputs import Reference, Sequences
-from pipeline.evaluation.positions import POSITION_JOINTS
 from pipeline.evaluation.reprgesture import ReprProtocol
+from pipeline.motion.positions import POSITION_JOINTS
 
 FPS = 60
 RIGHT, LEFT = POSITION_JOINTS.index("RightHand"), POSITION_JOINTS.index("LeftHand")

@@ -18,7 +18,6 @@ from pipeline.evaluation.naming import (
     profiles_line,
     query_seed,
 )
-from pipeline.evaluation.positions import POSITION_JOINTS
 from pipeline.evaluation.protocol import (
     GROUND_TRUTH,
     ScoredRow,
@@ -27,6 +26,7 @@ from pipeline.evaluation.protocol import (
     protocol_names,
     score_methods,
 )
+from pipeline.motion.positions import POSITION_JOINTS
 from warehouse.models import EncoderRecord
 
 

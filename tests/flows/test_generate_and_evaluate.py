@@ -144,7 +144,7 @@ def test_evaluate_scores_every_protocol_and_stores_its_parameters(held_out, caps
 
     from flows.evaluate import METHODS, run_evaluate
     from pipeline.evaluation.naming import method_label
-    from pipeline.evaluation.positions import POSITION_JOINTS
+    from pipeline.motion.positions import POSITION_JOINTS
 
     wh, ids, _ = held_out
     audio_kind = choose_encoders(wh).audio.kind

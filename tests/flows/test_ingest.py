@@ -10,7 +10,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from flows.ingest import run_ingest
-from pipeline.demo.corpus import DemoTake, synthesize_take, write_demo_corpus
+from pipeline.demo.corpus import DemoTake, write_demo_corpus
+from pipeline.demo.take import synthesize_take
 from pipeline.motion.upper_body import UPPER_BODY_JOINTS
 from tests.peers import bvh_package_parse
 from warehouse.catalog import connect, query

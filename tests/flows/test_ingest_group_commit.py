@@ -6,9 +6,9 @@ import time
 
 import pytest
 
-from pipeline.datasets.take import IngestOptions
+from pipeline.datasets.beat.layout import discover_takes
+from pipeline.datasets.options import IngestOptions
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
-from pipeline.formats.sources import discover_takes
 
 TAKES = (DemoTake("2_scott_0_9_9", 2, 3.0, 1), DemoTake("2_scott_0_10_10", 2, 2.5, 2),
          DemoTake("10_kieks_0_9_9", 10, 2.0, 3))
@@ -117,7 +117,7 @@ def test_a_rerun_trusts_unchanged_stat_and_rereads_a_touched_file(tmp_path, pref
 
 @pytest.mark.parametrize("racy", [True, False])
 def test_stat_records_hold_a_hash_only_for_files_older_than_the_racy_window(tmp_path, racy):
-    from pipeline.formats.sources import RACY_SECONDS, sha256_file, source_hashes
+    from pipeline.formats.fingerprints import RACY_SECONDS, sha256_file, source_hashes
 
     write_demo_corpus(tmp_path / "src", TAKES[:1])
     source = discover_takes(tmp_path / "src")[0]

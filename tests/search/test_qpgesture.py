@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from pipeline.contract import TAP_OFFSETS
 from pipeline.demo.synthetic_search import synthetic_database, synthetic_query
 from pipeline.search import qpgesture as S
 from pipeline.search.qpgesture import MatchingDatabase, SearchOptions, SearchQuery
@@ -223,7 +224,7 @@ def test_mask_of_windows_holding_no_best_position_changes_nothing():
     q, _, _ = step_grid(query.n_codes, 4)
     index = S._position_index(db, np.ones(db.n_windows, dtype=bool), 4)
     used = set()
-    for table in (S._audio_table(db, query, q, index, 4), S._text_table(db, query, q, index)):
+    for table in (S._audio_table(db, query, q, index), S._text_table(db, query, q, index)):
         flat = table.position[table.position >= 0]
         used |= set((flat // index.n_pos).tolist())
     spare = sorted(set(range(db.n_windows)) - used)
@@ -295,7 +296,7 @@ def test_database_validation():
 
 def test_tap_offsets():
     expected = [-66, -53, -39, -26, -13, 0, 13, 26, 39, 53, 66]
-    assert S.TAP_OFFSETS.tolist() == expected
+    assert TAP_OFFSETS.tolist() == expected
     assert tap_offsets() == expected
 
 
@@ -309,7 +310,7 @@ def test_taps_read_the_right_units_and_pad_with_zero():
     expect_q0 = [0, 0, 0, 0, 0, 1, 14, 27, 40, 54, 67]  # unit index 0: left taps padded
     assert got[0].tolist() == expect_q0
     centre = (29 * 398) // 30  # 384: right taps beyond 397 padded
-    expect_q29 = [centre + o + 1 if centre + o < 398 else 0 for o in S.TAP_OFFSETS]
+    expect_q29 = [centre + o + 1 if centre + o < 398 else 0 for o in TAP_OFFSETS]
     assert got[29].tolist() == expect_q29
     assert got[30].tolist() == [0] * 5 + [1001, 1014, 1027, 1040, 1054, 1067]  # window 1, position 0
     for q in range(60):
@@ -318,6 +319,10 @@ def test_taps_read_the_right_units_and_pad_with_zero():
     db_taps = S.database_taps(db)
     assert db_taps.shape == (n_windows * 26, 11)
     np.testing.assert_array_equal(db_taps[26 + 7], got[30 + 7])  # window 1, position 7
+    # the database keeps the taps of all 30 positions of each window, built once from its units
+    assert db.position_taps.shape == (n_windows, 30, 11) and db.position_taps.dtype == np.int32
+    np.testing.assert_array_equal(db.position_taps.reshape(-1, 11), got)
+    assert db.position_taps is db.position_taps
 
 
 def test_rank_ties_are_deterministic():

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from pipeline.demo.synthetic_search import synthetic_database, synthetic_query
-from pipeline.search.options import RELEASED, SearchOptions
+from pipeline.search.choices import released_values
+from pipeline.search.options import SearchOptions
 from pipeline.search.qpgesture import MatchingDatabase, SearchQuery, search
 from tests.search.released_gestureknn import ReleasedCodeFails, first_draw, released_search
 
@@ -194,7 +195,7 @@ def test_released_options_refuse_a_query_under_4s():
 
 def test_released_sets_every_released_switch():
     opts = SearchOptions.released(seed=9, mode="audio_only")
-    assert opts.released_differences() == RELEASED and opts.seed == 9 and opts.mode == "audio_only"
+    assert opts.released_differences() == released_values() and opts.seed == 9 and opts.mode == "audio_only"
     assert SearchOptions().released_differences() == {}
     assert SearchOptions.released().seed == 123456  # the released script's np.random.seed
     with pytest.raises(ValueError, match="tie_rank"):

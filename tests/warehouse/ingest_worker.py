@@ -17,8 +17,8 @@ ROUNDS = 20
 
 def main(warehouse: str, start: int, roots: list[str]) -> None:
     from flows.ingest import GroupCommit, PreparedTake, ingest_take
-    from pipeline.datasets.take import IngestOptions
-    from pipeline.formats.sources import discover_takes
+    from pipeline.datasets.beat.layout import discover_takes
+    from pipeline.datasets.options import IngestOptions
     from warehouse.store import Warehouse
 
     corpora = [discover_takes(root) for root in roots]

@@ -162,7 +162,7 @@ def test_range_reads_cross_chunk_edges_and_pad_past_the_end(ingested):
 
 @pytest.mark.parametrize("n, rows", [(0, 1), (5, 1), (AUDIO_CHUNK_SAMPLES, 1), (AUDIO_CHUNK_SAMPLES + 1, 2)])
 def test_pcm_rows_round_trip_16_bit_values_exactly(n, rows):
-    from warehouse.audio import _samples
+    from pipeline.formats.pcm import binary_pcm16_samples
     from warehouse.rows import pcm_chunks
 
     ints = np.random.default_rng(n).integers(-32768, 32768, n).astype(np.int16)
@@ -170,4 +170,4 @@ def test_pcm_rows_round_trip_16_bit_values_exactly(n, rows):
     assert len(chunks) == rows  # no samples still stores one (empty) row: the take's audio is there
     assert [len(c.as_py()) for c in chunks] == [2 * min(AUDIO_CHUNK_SAMPLES, n - i * AUDIO_CHUNK_SAMPLES)
                                                 for i in range(rows)]
-    np.testing.assert_array_equal(_samples(chunks) * 32768, ints.astype(np.float32))
+    np.testing.assert_array_equal(binary_pcm16_samples(chunks) * 32768, ints.astype(np.float32))

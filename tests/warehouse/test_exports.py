@@ -3,6 +3,7 @@ and soundfile's read of the source audio; ranges cut codes, phase, units and wor
 the same poses and words."""
 from __future__ import annotations
 
+import argparse
 import csv
 
 import h5py
@@ -13,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from gesturedb.cli import export as export_cli
 from gesturedb.cli import main
-from pipeline.formats import exports as export_formats
+from pipeline.formats.export_formats import EXPORT_FORMATS
 from tests.datasets.layouts import SMPLX_JOINT_NAMES, write_beat2
 from warehouse.catalog import query
 from warehouse.exports import ExportRange, current_encoders, export_ranges, iter_sequences
@@ -45,8 +46,11 @@ def _manifest(path):
         return list(csv.DictReader(f))
 
 
-def test_cli_lists_the_formats_the_layouts_write():
-    assert export_cli.FORMATS == export_formats.FORMATS
+def test_cli_lists_the_registered_formats():
+    sub = argparse.ArgumentParser().add_subparsers()
+    export_cli.add_parser(sub)
+    fmt, = [a for a in sub.choices["export"]._actions if a.dest == "format"]
+    assert fmt.choices == list(EXPORT_FORMATS) == ["npz", "h5", "beat2"]
 
 
 def test_npz_test_split_holds_the_warehouse_rows_and_the_source_audio(encoded_warehouse, tmp_path):
