@@ -52,10 +52,11 @@ def task_runner(spec: RunnerSpec):
     if spec.kind == "dask":
         return DaskTaskRunner(address=spec.address)
     # One thread per worker process: the work is numpy/torch, which use the cores themselves, and each
-    # thread keeps its own lake connection. No dashboard (nothing to reach it from here).
+    # thread keeps its own lake connection. No dashboard (nothing to reach it from here). Errors only: a clean
+    # shutdown otherwise logs "Worker process still alive after 4.0 seconds, killing" for an idle worker.
     return DaskTaskRunner(cluster_class="distributed.LocalCluster", cluster_kwargs={
         "n_workers": spec.workers, "processes": True, "threads_per_worker": 1, "dashboard_address": None,
-        "silence_logs": logging.WARNING})
+        "silence_logs": logging.ERROR})
 
 
 def current_run_id() -> str | None:

@@ -1,14 +1,24 @@
-"""Shared fixtures: the ../shared folder, one Prefect test server per session, small demo takes.
+"""Shared fixtures: the ../shared folder, one Prefect test server per session, the session's warehouses.
 
 ../shared (read-only real fixtures, see its README.md) sits beside the checkout on developer machines and
 in CI, but not beside a fresh clone elsewhere. This is the one place that knows where it is:
 `shared_dir` and `shared_file(relpath)` skip a test whose shared file is absent, with a message naming
 what is missing, except under CI=true, where a missing fixture is a failure (CI must run every test).
 GESTUREDB_SHARED=/some/path points the tests (and the benchmarks) at another copy, or at nothing.
+
+Made once per session and shared: the Prefect test server (`prefect_harness`, started as pytest starts), the
+encoded demo warehouse (`encoded_warehouse`; `encoded_copy` for a test that writes), a BEAT2 warehouse
+(`beat2_warehouse`), and the S3 and PostgreSQL servers of the scale-out tests. The session runs the modules
+that need no flow first, so that the server starts and the encoded warehouse is built, in processes of their
+own, while those run (`pytest_collection_modifyitems`).
 """
 from __future__ import annotations
 
+import inspect
 import os
+import shutil
+import tempfile
+import warnings
 from pathlib import Path
 
 import pytest
@@ -22,6 +32,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("GESTUREDB_SHARED") or ROOT.parent / "shared")
+from tests import encoded_warehouse as _encoded
+
+ENCODED_TAKES = _encoded.ENCODED_TAKES  # the encoded warehouse's takes, for the tests that name them
 
 
 def in_ci() -> bool:
@@ -49,17 +62,6 @@ def shared_path(relpath: str | Path = "", required: bool = True) -> Path | None:
     return None  # not reached
 
 
-def _encoded_takes():
-    from pipeline.demo.corpus import DemoTake
-
-    # Three train takes, one held-out (test) take of speaker 2, one take of speaker 10.
-    return (DemoTake("2_scott_0_9_9", 2, 20.0, 1), DemoTake("2_scott_0_10_10", 2, 20.0, 2),
-            DemoTake("2_scott_0_1_1", 2, 9.0, 3), DemoTake("10_kieks_0_9_9", 10, 12.0, 4))
-
-
-ENCODED_TAKES = _encoded_takes()
-
-
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
     """The ../shared folder (its fixtures/ must exist); skips when absent, fails under CI=true."""
@@ -76,32 +78,155 @@ def shared_file():
     return shared_path
 
 
+# ---------------------------------------------------------------- the session's Prefect server, started early
+
+_PREFECT_SERVER = pytest.StashKey()
+_ENCODED_BUILD = pytest.StashKey()
+
+
+def pytest_configure(config):
+    """Start the session's Prefect server now, so that it comes up while pytest collects and while the tests
+    that run no flow run (see `pytest_collection_modifyitems`), on the other core. --collect-only, and
+    GESTUREDB_TEST_PREFECT=lazy, start it only when the first test asks for it."""
+    from tests.servers import PrefectServer
+
+    server = config.stash[_PREFECT_SERVER] = PrefectServer()
+    asked = config.option.collectonly or getattr(config.option, "help", False) or getattr(config.option, "version", 0)
+    if not (asked or os.environ.get("GESTUREDB_TEST_PREFECT") == "lazy"):
+        server.start()
+
+
+def pytest_unconfigure(config):
+    background = config.stash.get(_ENCODED_BUILD, None)
+    if background is not None:
+        background.stop()
+    server = config.stash.get(_PREFECT_SERVER, None)
+    if server is not None:
+        server.stop()
+
+
+def _module_of(item) -> str:
+    return item.nodeid.split("::", 1)[0]
+
+
+def _modules_using(items, fixture: str) -> set[str]:
+    return {_module_of(item) for item in items if fixture in getattr(item, "fixturenames", ())}
+
+
+# Build the encoded warehouse in a process of its own when at least this many selected tests run before the
+# first that reads it: fewer take less time than that process's own imports.
+BACKGROUND_AFTER_TESTS = 50
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(session, config, items):
+    """Order the selected tests in runs of whole modules, each module in its own order: those that run no flow,
+    then those that need the Prefect server (directly or through a fixture), then those that read the encoded
+    warehouse, and last the modules marked `timed`, which measure wall time and so run once nothing else of
+    the session's runs beside them. The server starts while the first run; the encoded warehouse is built, in
+    a process of its own, while the first two do (GESTUREDB_TEST_BACKGROUND=0: in the test process, when first
+    needed). The server stops when no selected test needs it."""
+    flows = _modules_using(items, "prefect_harness")
+    if not flows:
+        config.stash[_PREFECT_SERVER].stop()
+        return
+    encoded = _modules_using(items, "encoded_warehouse")
+    timed = {_module_of(i) for i in items if i.get_closest_marker("timed")}
+    runs = ([i for i in items if _module_of(i) not in flows | timed],
+            [i for i in items if _module_of(i) in flows - encoded - timed],
+            [i for i in items if _module_of(i) in encoded - timed],
+            [i for i in items if _module_of(i) in timed])
+    items[:] = [i for run in runs for i in run]
+    if (runs[2] and len(runs[0]) + len(runs[1]) >= BACKGROUND_AFTER_TESTS and (os.cpu_count() or 1) > 1
+            and not config.option.collectonly and os.environ.get("GESTUREDB_TEST_BACKGROUND", "1") != "0"):
+        from tests.encoded_warehouse import Background
+
+        server = config.stash[_PREFECT_SERVER]
+        if server.proc is None:
+            server.start()
+        factory = getattr(config, "_tmp_path_factory", None)
+        root = factory.mktemp("encoded") if factory else Path(tempfile.mkdtemp(prefix="gesturedb-encoded-"))
+        config.stash[_ENCODED_BUILD] = Background(root, server.url)
+
+
 @pytest.fixture(scope="session")
-def prefect_harness():
-    """One temporary Prefect server and database for every flow test of the session."""
-    from prefect.testing.utilities import prefect_test_harness
+def prefect_harness(pytestconfig):
+    """One temporary Prefect server and database for every flow test of the session: what Prefect's
+    `prefect_test_harness` sets up, with the server this session started as it configured."""
+    import prefect.context
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+    from prefect.settings import PREFECT_API_URL, PREFECT_SERVER_DATABASE_CONNECTION_URL, temporary_settings
+    from prefect.utilities.asyncutils import run_coro_as_sync
 
     from flows.settings import flow_settings
 
-    with prefect_test_harness(server_startup_timeout=60), flow_settings():
+    server = pytestconfig.stash[_PREFECT_SERVER]
+    url = server.api_url()
+    with temporary_settings(updates={PREFECT_SERVER_DATABASE_CONNECTION_URL: server.db_url, PREFECT_API_URL: url}), \
+            prefect.context._temporary_global_settings_context(prefect.context.get_settings_context()), \
+            flow_settings():
         yield
+
+        async def drain() -> None:  # the logs and events still queued, before the server goes (as the harness does)
+            try:
+                result = APILogWorker.instance().drain()
+                if inspect.isawaitable(result):
+                    await result
+            except RuntimeError:  # the worker never started
+                pass
+            result = EventsWorker.drain_all()
+            if inspect.isawaitable(result):
+                await result
+
+        run_coro_as_sync(drain())
+    server.stop()
 
 
 @pytest.fixture(scope="session")
-def encoded_warehouse(tmp_path_factory, prefect_harness):
-    """A small demo warehouse, ingested, with all five encoders trained briefly and every take encoded."""
-    from flows.encode import run_encode
-    from flows.ingest import run_ingest
-    from flows.train import run_train
-    from pipeline.demo.corpus import write_demo_corpus
+def encoded_warehouse(tmp_path_factory, prefect_harness, pytestconfig):
+    """(root, Warehouse, encoder ids, encode summary): a small demo warehouse in root/wh from the corpus in
+    root/src, ingested, with all five encoders trained briefly and every take encoded (tests/encoded_warehouse.py).
+
+    Made once per session; read it, or copy root/wh (`encoded_copy`) to write. When the session has other tests
+    to run first, it is built in a process of its own while they run (`pytest_collection_modifyitems`); should
+    that fail, it is built here, so a broken build fails with its own traceback."""
+    from tests.encoded_warehouse import build
     from warehouse.store import Warehouse
 
+    background = pytestconfig.stash.get(_ENCODED_BUILD, None)
+    if background is not None:
+        try:
+            ids, summary = background.result()
+            return background.root, Warehouse(background.root / "wh"), ids, summary
+        except RuntimeError as exc:
+            warnings.warn(f"{exc}\n(building it in the test process instead)", stacklevel=1)
     root = tmp_path_factory.mktemp("encoded")
-    write_demo_corpus(root / "src", ENCODED_TAKES)
-    assert run_ingest(root / "src", root / "wh", workers=2, quiet=True).count("ok") == len(ENCODED_TAKES)
-    ids = run_train(root / "wh", profile="small", steps=30, quiet=True)
-    summary = run_encode(root / "wh", workers=2, quiet=True)
+    ids, summary = build(root)
     return root, Warehouse(root / "wh"), ids, summary
+
+
+@pytest.fixture
+def encoded_copy(encoded_warehouse, tmp_path):
+    """A Warehouse in a copy of the encoded warehouse's folder, for a test that writes (the sources stay shared)."""
+    from warehouse.store import Warehouse
+
+    shutil.copytree(encoded_warehouse[0] / "wh", tmp_path / "wh")
+    return Warehouse(tmp_path / "wh")
+
+
+@pytest.fixture(scope="session")
+def beat2_warehouse(tmp_path_factory, prefect_harness):
+    """(root, Warehouse): a BEAT2 corpus in root/src (2_scott_0_1_1: 2.5 s, train; 2_scott_0_2_2: 2 s, test)
+    ingested by `gesturedb ingest --dataset beat2` into root/wh. Read it only."""
+    from gesturedb.cli import main
+    from tests.datasets.layouts import write_beat2
+    from warehouse.store import Warehouse
+
+    root = tmp_path_factory.mktemp("beat2")
+    write_beat2(root / "src", takes=(("2_scott_0_1_1", 2.5, "train"), ("2_scott_0_2_2", 2.0, "test")))
+    assert main(["ingest", str(root / "src"), "--dataset", "beat2", "--warehouse", str(root / "wh"), "--quiet"]) == 0
+    return root, Warehouse(root / "wh")
 
 
 @pytest.fixture(scope="session")

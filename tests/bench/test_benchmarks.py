@@ -208,9 +208,35 @@ def test_the_benchmarks_are_the_ones_listed_here():
                        "search_load.py", "torch_dataset.py"]
 
 
-# ingest.py, scale.py, search_load.py and torch_dataset.py synthesise every take and read nothing from
-# ../shared: one run (without it) covers each
-READS_SHARED = [b for b in BENCHES if b not in ("ingest.py", "scale.py", "search_load.py", "torch_dataset.py")]
+# ingest.py, scale.py, search.py, search_load.py and torch_dataset.py synthesise everything they use and read
+# nothing from ../shared: one run (without it) covers each
+READS_SHARED = [b for b in BENCHES if b not in ("ingest.py", "scale.py", "search.py", "search_load.py",
+                                                 "torch_dataset.py")]
+
+
+@pytest.mark.xfail(strict=True, reason="bench/search.py imports tests.search.reference (a re-export of "
+                   "pipeline.search.reference): when it imports pipeline.search.reference instead, delete "
+                   "tests/search/reference.py and this marker")
+def test_no_benchmark_imports_the_tests():
+    import ast
+
+    found = {}
+    for bench in BENCHES:
+        for node in ast.walk(ast.parse((ROOT / "bench" / bench).read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            found.setdefault(bench, []).extend(n for n in names if n == "tests" or n.startswith("tests."))
+    assert {b: n for b, n in found.items() if n} == {}
+
+
+def test_the_benchmarks_run_once_read_no_shared_folder():
+    # what lets one run without ../shared cover them: none reads GESTUREDB_SHARED, names the shared folder or
+    # a fixture in it, as the others do
+    def finds_shared(code: str) -> bool:
+        return 'environ.get("GESTUREDB_SHARED")' in code or '"shared"' in code or '"fixtures"' in code
+
+    assert all(finds_shared((ROOT / "bench" / bench).read_text()) for bench in READS_SHARED)
+    assert [b for b in BENCHES if b not in READS_SHARED and finds_shared((ROOT / "bench" / b).read_text())] == []
 
 
 @pytest.mark.slow
@@ -223,8 +249,6 @@ def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path, prefect_harnes
     if bench == "parse_bvh.py":
         assert "skeleton: " + str(shared_dir / "fixtures/beat/synthetic") in out
         check_parse_bvh(summary, out)
-    if bench == "search.py":
-        check_search(summary, out)
     if bench == "encoders.py":  # the throughput part, and the unit report on the demo corpus and the real BEAT speech
         check_encoder_throughput(summary)
         check_encoders(summary, out, ("demo", "beat"))

@@ -148,17 +148,13 @@ def test_an_h5_export_failing_half_way_with_force_leaves_the_old_file_and_manife
 
 
 @pytest.fixture(scope="module")
-def beat2_warehouse(tmp_path_factory, prefect_harness):
-    from tests.datasets.layouts import write_beat2
-
-    root = tmp_path_factory.mktemp("atomic_beat2")
-    write_beat2(root / "src", takes=(("2_scott_0_1_1", 1.0, "train"), ("2_scott_0_2_2", 1.0, "test")))
-    assert main(["ingest", str(root / "src"), "--dataset", "beat2", "--warehouse", str(root / "wh"), "--quiet"]) == 0
-    return root / "wh"
+def beat2_lake(beat2_warehouse):
+    """The session's BEAT2 warehouse (two takes), read only."""
+    return beat2_warehouse[1].root
 
 
 @pytest.mark.slow
-def test_a_beat2_export_failing_after_one_take_leaves_the_old_folder(beat2_warehouse, tmp_path, monkeypatch):
+def test_a_beat2_export_failing_after_one_take_leaves_the_old_folder(beat2_lake, tmp_path, monkeypatch):
     from pipeline.formats.exports import Beat2Writer
 
     out = tmp_path / "beat2"
@@ -166,7 +162,7 @@ def test_a_beat2_export_failing_after_one_take_leaves_the_old_folder(beat2_wareh
     (out / "wave16k" / "old.wav").write_bytes(b"RIFF")
     before = listing(tmp_path)
     calls = fail_on_call(monkeypatch, Beat2Writer, "add", 2, KeyboardInterrupt())
-    args = ["export", "--warehouse", str(beat2_warehouse), "--format", "beat2", "--out", str(out), "--force"]
+    args = ["export", "--warehouse", str(beat2_lake), "--format", "beat2", "--out", str(out), "--force"]
     with pytest.raises(KeyboardInterrupt):
         main(args)
     assert len(calls) == 2 and listing(tmp_path) == before
@@ -177,12 +173,13 @@ def test_a_beat2_export_failing_after_one_take_leaves_the_old_folder(beat2_wareh
 
 
 @pytest.mark.slow
-def test_export_refuses_an_out_that_holds_the_warehouse(beat2_warehouse, capsys):
-    before = sorted(listing(beat2_warehouse))
-    assert main(["export", "--warehouse", str(beat2_warehouse), "--format", "beat2", "--out",
-                 str(beat2_warehouse.parent), "--force"]) == 2
+def test_export_refuses_an_out_that_holds_the_warehouse(beat2_lake, tmp_path, capsys):
+    lake = tmp_path / "in" / "wh"  # a copy: --force on a folder that holds the lake must delete nothing
+    shutil.copytree(beat2_lake, lake)
+    before = sorted(listing(lake))
+    assert main(["export", "--warehouse", str(lake), "--format", "beat2", "--out", str(lake.parent), "--force"]) == 2
     assert "holds the warehouse" in capsys.readouterr().err
-    assert sorted(listing(beat2_warehouse)) == before
+    assert sorted(listing(lake)) == before
 
 
 # ------------------------------------------------------------------------------------------------ preview

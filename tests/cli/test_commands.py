@@ -81,9 +81,8 @@ def test_train_prints_the_new_encoder_and_records_it(trained, capsys):
     assert (wh / row["checkpoint"]).is_file()
 
 
-def test_train_refuses_options_it_cannot_apply(encoded_warehouse, tmp_path, capsys):
-    wh = tmp_path / "wh"  # a copy: a refusal that did not refuse would train into it
-    shutil.copytree(encoded_warehouse[0] / "wh", wh)
+def test_train_refuses_options_it_cannot_apply(encoded_copy, capsys):
+    wh = encoded_copy.root  # a copy: a refusal that did not refuse would train into it
     capsys.readouterr()
     assert main(["train", "--warehouse", str(wh), "--option", "encode_scope=take", "--quiet"]) == 2
     assert "one --kind" in capsys.readouterr().err

@@ -1,10 +1,15 @@
 """`gesturedb ingest` on folders that are not what they claim to be, or hold no takes, or hold files that are not
-takes: refused in one line before Prefect starts and before a warehouse exists, or landed with what was lost."""
+takes: refused in one line before Prefect starts and before a warehouse exists, or landed with what was lost.
+
+Each refusal runs in-process through `gesturedb.cli.main` (what the console script calls); all of them also run
+side by side as real `gesturedb` processes (the slow tier), for the exit status, stderr as a whole, and what
+the process imported before it refused (neither Prefect nor torch)."""
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -39,46 +44,81 @@ def beat(tmp_path_factory) -> Path:
     return root
 
 
-def _refused(proc: subprocess.CompletedProcess, packages: set[str], warehouse: Path) -> str:
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("gesturedb ingest: "), proc.stderr
-    assert "prefect" not in packages and "torch" not in packages  # refused before the flow machinery loads
-    assert not warehouse.exists()
-    return lines[0]
-
-
-def test_a_beat_folder_given_as_zeggs_is_refused_and_named_beat(beat, tmp_path):
-    # the observed bug: 2 takes landed as ZEGGS, speaker 1, style "scott", no words, exit 0
-    proc, packages = gesturedb("ingest", str(beat), "--dataset", "zeggs", "--warehouse", str(tmp_path / "wh"))
-    line = _refused(proc, packages, tmp_path / "wh")
-    assert line == (f"gesturedb ingest: {beat}: not a ZEGGS folder: no info.csv in it or beside it, and no take "
-                    f"name carries a ZEGGS style (<nnn>_<Style>_<k>, e.g. 001_Neutral_0_x_1_0), such as "
-                    f"2_scott_0_1_1; it looks like a BEAT v0.2.1 folder: give --dataset beat, or leave --dataset out")
-
-
-def test_an_empty_folder_is_refused_and_no_warehouse_is_made(tmp_path):
+def _empty(tmp_path: Path) -> Path:
     (tmp_path / "empty").mkdir()
     (tmp_path / "empty" / ".DS_Store").write_bytes(b"\0")  # what a file browser leaves: still empty
-    proc, packages = gesturedb("ingest", str(tmp_path / "empty"), "--warehouse", str(tmp_path / "wh"),
-                               "--data", str(tmp_path / "files"))  # --data would write the new lake.json first
-    line = _refused(proc, packages, tmp_path / "wh")
-    assert line == f"gesturedb ingest: {tmp_path / 'empty'}: the folder is empty (no files in it): nothing to ingest"
+    return tmp_path / "empty"
 
 
-def test_a_folder_of_no_known_layout_asks_for_dataset(tmp_path):
+def _notes(tmp_path: Path) -> Path:
     (tmp_path / "notes").mkdir()
     (tmp_path / "notes" / "talk.txt").write_text("points\n")
-    proc, packages = gesturedb("ingest", str(tmp_path / "notes"), "--warehouse", str(tmp_path / "wh"))
-    line = _refused(proc, packages, tmp_path / "wh")
-    assert line == (f"gesturedb ingest: {tmp_path / 'notes'}: cannot tell which dataset this folder is: the layout "
-                    f"of none of beat, beat2, genea2023, zeggs fits it (README, 'Datasets'); give --dataset NAME")
+    return tmp_path / "notes"
 
 
-def test_speakers_that_have_no_takes_are_refused_naming_those_that_do(beat, tmp_path):
-    proc, packages = gesturedb("ingest", str(beat), "--speakers", "7", "--warehouse", str(tmp_path / "wh"))
-    line = _refused(proc, packages, tmp_path / "wh")
-    assert line == f"gesturedb ingest: {beat}: no BEAT v0.2.1 takes of speaker(s) 7; it has takes of speaker(s) 2"
+# Each refusal: (argv, the line it prints), given the BEAT folder and a scratch folder (the warehouse is tmp/wh).
+REFUSALS = {
+    # the observed bug: 2 takes landed as ZEGGS, speaker 1, style "scott", no words, exit 0
+    "zeggs": lambda beat, tmp: (
+        ["ingest", str(beat), "--dataset", "zeggs", "--warehouse", str(tmp / "wh")],
+        (f"gesturedb ingest: {beat}: not a ZEGGS folder: no info.csv in it or beside it, and no take "
+         f"name carries a ZEGGS style (<nnn>_<Style>_<k>, e.g. 001_Neutral_0_x_1_0), such as "
+         f"2_scott_0_1_1; it looks like a BEAT v0.2.1 folder: give --dataset beat, or leave --dataset out")),
+    # --data would write the new lake.json first
+    "empty": lambda beat, tmp: (
+        ["ingest", str(_empty(tmp)), "--warehouse", str(tmp / "wh"), "--data", str(tmp / "files")],
+        f"gesturedb ingest: {tmp / 'empty'}: the folder is empty (no files in it): nothing to ingest"),
+    "unknown": lambda beat, tmp: (
+        ["ingest", str(_notes(tmp)), "--warehouse", str(tmp / "wh")],
+        (f"gesturedb ingest: {tmp / 'notes'}: cannot tell which dataset this folder is: the layout "
+         f"of none of beat, beat2, genea2023, zeggs fits it (README, 'Datasets'); give --dataset NAME")),
+    "speakers": lambda beat, tmp: (
+        ["ingest", str(beat), "--speakers", "7", "--warehouse", str(tmp / "wh")],
+        f"gesturedb ingest: {beat}: no BEAT v0.2.1 takes of speaker(s) 7; it has takes of speaker(s) 2"),
+}
+
+
+def _refused_in_process(name: str, beat: Path, tmp_path: Path, capfd) -> None:
+    """The refusal through the console script's entry point: exit 2, its one line on stderr, no warehouse.
+    capfd: a line written to the process's stderr by anything counts against the one line too."""
+    argv, line = REFUSALS[name](beat, tmp_path)
+    capfd.readouterr()
+    code = main(argv)
+    out, err = capfd.readouterr()
+    assert code == 2, err
+    assert err.splitlines() == [line] and out == ""
+    assert not (tmp_path / "wh").exists()
+
+
+def test_a_beat_folder_given_as_zeggs_is_refused_and_named_beat(beat, tmp_path, capfd):
+    _refused_in_process("zeggs", beat, tmp_path, capfd)
+
+
+def test_an_empty_folder_is_refused_and_no_warehouse_is_made(beat, tmp_path, capfd):
+    _refused_in_process("empty", beat, tmp_path, capfd)
+
+
+def test_a_folder_of_no_known_layout_asks_for_dataset(beat, tmp_path, capfd):
+    _refused_in_process("unknown", beat, tmp_path, capfd)
+
+
+def test_speakers_that_have_no_takes_are_refused_naming_those_that_do(beat, tmp_path, capfd):
+    _refused_in_process("speakers", beat, tmp_path, capfd)
+
+
+@pytest.mark.slow
+def test_every_refusal_is_one_line_of_a_real_process_that_loaded_neither_prefect_nor_torch(beat, tmp_path):
+    cases = {}
+    for name, case in REFUSALS.items():  # each in a scratch folder of its own
+        (tmp_path / name).mkdir()
+        cases[name] = case(beat, tmp_path / name)
+    with ThreadPoolExecutor(max_workers=len(cases)) as pool:  # each is mostly Python starting up
+        runs = dict(zip(cases, pool.map(lambda argv: gesturedb(*argv), [argv for argv, _ in cases.values()])))
+    for name, (proc, packages) in runs.items():
+        assert proc.returncode == 2, (name, proc.stderr)
+        assert proc.stderr.splitlines() == [cases[name][1]] and proc.stdout == "", name
+        assert packages and "prefect" not in packages and "torch" not in packages, (name, packages)  # refused
+        assert not (tmp_path / name / "wh").exists(), name  # before the flow machinery loads
 
 
 @pytest.mark.slow

@@ -16,6 +16,8 @@ import pytest
 
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
 
+# wall-clock bounds: after the session's background work (the Prefect test server's start, the encoded build)
+pytestmark = pytest.mark.timed
 REPO = Path(__file__).resolve().parents[2]
 NOISE = ("Traceback", "EventsWorker", "Error flushing", "CancelledError", "Loading weights", "Still processing")
 

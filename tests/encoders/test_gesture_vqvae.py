@@ -42,6 +42,16 @@ def smooth_rotations(n_frames: int, seed: int) -> np.ndarray:
     return mats.reshape(n_frames, POSE_DIM).astype(np.float32)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """Run this module single-threaded (as test_phase_pae.py): its tiny batches trained 2x slower with a second
+    thread on a shared 2-core box (8 s against 3.5 s for `trained`), and gain little from one on an idle box."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def takes() -> list[np.ndarray]:
     return [smooth_rotations(n, seed) for n, seed in ((900, 1), (1203, 2), (650, 3))]

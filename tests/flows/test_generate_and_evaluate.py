@@ -240,7 +240,7 @@ def test_fast_search_equals_the_reference_on_the_demo_database(held_out):
     from pipeline.formats.audio import load_audio
     from pipeline.formats.textgrid import read_textgrid, word_intervals
     from pipeline.search.qpgesture import SearchOptions, search
-    from tests.search.reference import reference_search
+    from pipeline.search.reference import reference_search
 
     wh, _, take = held_out
     loaded = load_matching_database(wh, [2], "train", choose_encoders(wh))

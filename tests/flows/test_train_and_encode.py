@@ -194,10 +194,8 @@ def test_stats_cli_prints_and_plots(encoded, tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_two_encoder_versions_live_side_by_side(encoded, tmp_path):
-    root, _, _, _ = encoded
-    shutil.copytree(root / "wh", tmp_path / "wh")
-    wh = Warehouse(tmp_path / "wh")
+def test_two_encoder_versions_live_side_by_side(encoded_copy):
+    wh = encoded_copy
     ids = run_train(wh.root, kinds=["gesture"], profile="small", steps=30, seed=1, quiet=True)
     first = [e.encoder_id for e in list_encoders(wh) if e.kind == "gesture_vqvae"]
     assert len(first) == 2 and ids["gesture"] == first[-1]

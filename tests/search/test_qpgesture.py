@@ -11,8 +11,8 @@ from pipeline.demo.synthetic_search import synthetic_database, synthetic_query
 from pipeline.search import qpgesture as S
 from pipeline.search.qpgesture import MatchingDatabase, SearchOptions, SearchQuery
 from pipeline.search.ranks import rank
+from pipeline.search.reference import levenshtein, ranks, reference_search, tap_offsets, taps
 from pipeline.search.steps import step_grid
-from tests.search.reference import levenshtein, ranks, reference_search, tap_offsets, taps
 
 FIELDS = ("codes", "window", "position", "step_choice", "audio_candidates", "text_candidates",
           "step_query_position", "runner_up", "picked_runner_up", "audio_tied", "text_tied", "step_tied")

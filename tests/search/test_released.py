@@ -72,6 +72,19 @@ def float_signatures(seed: int) -> tuple[MatchingDatabase, SearchQuery]:
     return _all_codes_searchable(base, rng, 40), synthetic_query(8.5, seed=seed + 1, text_dim=TEXT_DIM)
 
 
+def near_tie_pairs(seed: int, relative: float) -> tuple[MatchingDatabase, SearchQuery]:
+    """40 codes in pairs 2k, 2k + 1 that differ only by eps in a dimension every other code has at 0: from any
+    previous code the pair's pose distances differ by about `relative` of the distance, on every step."""
+    rng = np.random.default_rng(seed)
+    base = synthetic_database(10, n_codes=40, seed=seed, text_dim=TEXT_DIM, signature_dim=6)
+    signatures = np.zeros((40, 6), np.float32)
+    signatures[:, 1:] = np.repeat(rng.standard_normal((20, 5)), 2, axis=0)
+    # d^2 to the pair differs by eps^2; d^2 is about 2 * 5 = 10, so eps^2 = 2 * relative * 10 gives d(1 + relative)
+    signatures[1::2, 0] = np.sqrt(2 * relative * 10.0)
+    db = _all_codes_searchable(dataclasses.replace(base, signatures=signatures), rng, 40)
+    return db, synthetic_query(12.6, seed=seed + 1, text_dim=TEXT_DIM)
+
+
 def missing_codes(seed: int, n_codes: int, n_missing: int) -> tuple[MatchingDatabase, SearchQuery]:
     """n_missing of n_codes codes have no searchable position (some only at positions 26 .. 29)."""
     rng = np.random.default_rng(seed)
@@ -139,6 +152,19 @@ def test_float_signatures_match_the_released_loop(mode):
     for seed in (0, 1):
         db, query = float_signatures(seed)
         assert_matches_released(db, query, mode, valid_seed(db.n_windows, 1))
+
+
+@pytest.mark.parametrize("mode", ["full", "audio_only"])
+def test_near_ties_a_few_float32_steps_apart_match_the_released_loop(mode):
+    # 1e-5 of a distance near 3.2 is about 130 float32 steps (2**-22 there): far above the released float32 sum's
+    # rounding (a few steps) and far above our 2**-30 grid, so both order every pair the same way on any CPU.
+    # Pairs closer than float32's own rounding are not compared: which of them the released code puts first
+    # depends on the order its BLAS sums the squares in (np.linalg.norm of float32), so no port can pin it.
+    db, query = near_tie_pairs(4, relative=1e-5)
+    prev = 0
+    d = np.linalg.norm(db.signatures.astype(np.float64) - db.signatures[prev], axis=1)
+    assert 0 < (d[3] - d[2]) / d[2] < 2e-5 and 0 < (d[5] - d[4]) / d[4] < 2e-5  # the pairs are near-ties
+    assert_matches_released(db, query, mode, valid_seed(db.n_windows, 3))
 
 
 @pytest.mark.parametrize("mode", ["full", "audio_only", "no_phase"])

@@ -17,13 +17,14 @@ ALL_BYTES = 0  # every table with rows goes the file way
 NO_BYTES = 1 << 62  # none does
 
 
-def _contents(root) -> dict[str, list[tuple]]:
+def _contents(root, tables=tuple(TABLES)) -> dict[str, pa.Table]:
+    """Each table's rows (every column but the clock's), in one order, as DuckDB reads them from the lake."""
     con = Warehouse(root).connection()
     out = {}
-    for name in TABLES:
+    for name in tables:
         names = con.execute(f'SELECT * FROM "{name}" LIMIT 0').to_arrow_table().column_names
         cols = ", ".join(f'"{c}"' for c in names if c != "ingested_at")  # the clock's, not the rows'
-        out[name] = con.execute(f'SELECT {cols} FROM "{name}" ORDER BY ALL').fetchall()
+        out[name] = con.execute(f'SELECT {cols} FROM "{name}" ORDER BY ALL').to_arrow_table()
     return out
 
 
@@ -39,7 +40,7 @@ def both_ways(tmp_path_factory):
         for name, threshold in (("files", ALL_BYTES), ("insert", NO_BYTES)):
             mp.setattr(bulk_files, "BULK_BYTES", threshold)
             roots[name] = tmp_path_factory.mktemp(name) / "wh"
-            build_warehouse(roots[name], speakers=2, windows=20)
+            build_warehouse(roots[name], speakers=2, windows=2)  # 4 takes a speaker: every table has rows
     yield roots
     for root in roots.values():
         Warehouse(root).close()
@@ -47,11 +48,11 @@ def both_ways(tmp_path_factory):
 
 def test_every_table_reads_the_same_rows_either_way(both_ways):
     files, insert = _contents(both_ways["files"]), _contents(both_ways["insert"])
-    assert {n: len(r) for n, r in files.items()} == {n: len(r) for n, r in insert.items()}
-    assert len(files["takes"]) > 0 and len(files["gesture_codes"]) > 0 and len(files["text_context"]) > 0
+    assert {n: r.num_rows for n, r in files.items()} == {n: r.num_rows for n, r in insert.items()}
+    assert files["takes"].num_rows > 0 and files["gesture_codes"].num_rows > 0 and files["text_context"].num_rows > 0
     assert _our_files(both_ways["files"]) and not _our_files(both_ways["insert"])
-    for name in TABLES:
-        assert files[name] == insert[name], name
+    for name in TABLES:  # the same types and the same values, row by row
+        assert files[name].equals(insert[name]), name
 
 
 def _poses(wh: Warehouse, take_id: str, speaker: int, frames: int = 4) -> pa.Table:
@@ -86,7 +87,12 @@ def test_readers_prune_added_files_by_their_statistics(tmp_path, monkeypatch):
 def test_a_moved_lake_reads_its_added_files(both_ways, tmp_path):
     moved = tmp_path / "elsewhere"
     shutil.copytree(both_ways["files"], moved)
-    assert _contents(moved)["poses"] == _contents(both_ways["files"])["poses"]
+    # every table whose rows are in added files (the synthetic lake has no poses: the derived tables)
+    added = sorted({p.parent.name for p in _our_files(moved)})
+    assert {"gesture_codes", "phase", "text_context"} <= set(added)
+    got, expected = _contents(moved, added), _contents(both_ways["files"], added)
+    for name in added:
+        assert got[name].num_rows > 0 and got[name].equals(expected[name]), name
 
 
 def test_a_failed_commit_leaves_no_file(tmp_path, monkeypatch):

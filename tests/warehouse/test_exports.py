@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from gesturedb.cli import export as export_cli
 from gesturedb.cli import main
 from pipeline.formats.export_formats import EXPORT_FORMATS
-from tests.datasets.layouts import SMPLX_JOINT_NAMES, write_beat2
+from tests.datasets.layouts import SMPLX_JOINT_NAMES
 from warehouse.catalog import query
 from warehouse.exports import ExportRange, current_encoders, export_ranges, iter_sequences
 from warehouse.store import Warehouse
@@ -179,14 +179,13 @@ def test_bad_split_and_beat2_of_a_bvh_warehouse_are_refused_in_one_line(encoded_
 
 
 @pytest.fixture(scope="module")
-def beat2_round_trip(tmp_path_factory, prefect_harness):
-    root = tmp_path_factory.mktemp("beat2_export")
-    write_beat2(root / "src", takes=(("2_scott_0_1_1", 2.5, "train"), ("2_scott_0_2_2", 2.0, "test")))
-    assert main(["ingest", str(root / "src"), "--dataset", "beat2", "--warehouse", str(root / "wh"), "--quiet"]) == 0
-    assert main(["export", "--warehouse", str(root / "wh"), "--format", "beat2", "--out", str(root / "out")]) == 0
+def beat2_round_trip(tmp_path_factory, beat2_warehouse):
+    """The session's BEAT2 warehouse exported as BEAT2 (root/out) and that export ingested (root/again)."""
+    root, wh = tmp_path_factory.mktemp("beat2_export"), beat2_warehouse[1]
+    assert main(["export", "--warehouse", str(wh.root), "--format", "beat2", "--out", str(root / "out")]) == 0
     assert main(["ingest", str(root / "out"), "--dataset", "beat2", "--warehouse", str(root / "again"),
                  "--quiet"]) == 0
-    return root, Warehouse(root / "wh"), Warehouse(root / "again")
+    return root, wh, Warehouse(root / "again")
 
 
 @pytest.mark.slow

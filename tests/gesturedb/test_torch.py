@@ -72,9 +72,8 @@ def test_map_dataset_with_workers_gives_the_tensors_it_gives_without(datasets):
 
 
 @pytest.mark.slow
-def test_a_dataset_pinned_to_a_snapshot_does_not_see_a_later_take(encoded_warehouse, tmp_path):
-    _, wh, _, _ = encoded_warehouse
-    shutil.copytree(wh.root, tmp_path / "wh")  # never write into the shared fixture
+def test_a_dataset_pinned_to_a_snapshot_does_not_see_a_later_take(encoded_copy, tmp_path):
+    assert encoded_copy.root == tmp_path / "wh"  # never write into the shared fixture
     before = WindowDataset(tmp_path / "wh", fields=("poses",))
     first = before[0]["poses"]
     write_demo_corpus(tmp_path / "src", (DemoTake("2_scott_0_11_11", 2, 6.0, 11),))  # a train take: 360 frames
