@@ -2,7 +2,7 @@
 
 The database is synthetic (pipeline.demo.synthetic_search) with 2,250 windows of 4 s, about
 one BEAT speaker (2,250 x 30 = 67,500 code positions, 58,500 of them searchable). Times the
-vectorised `search` (best of several runs), the slow reference (tests/search/reference.py) in
+vectorised `search` (best of several runs), the slow reference (pipeline/search/reference.py) in
 the same run, and the search as the database grows 1x, 4x, 16x. The reference takes seconds per
 step at this size, so unless --reference-budget allows the whole query it runs the first few
 steps only and is extrapolated linearly in steps (said so in the output); its codes are checked
@@ -37,7 +37,7 @@ from pipeline.demo.synthetic_search import synthetic_database, synthetic_query  
 from pipeline.search import qpgesture as S  # noqa: E402
 from pipeline.search.options import TIE_RULES  # noqa: E402
 from pipeline.search.ties import tie_summary  # noqa: E402
-from tests.search.reference import reference_search  # noqa: E402
+from pipeline.search.reference import reference_search  # noqa: E402
 
 BEAT_SPEAKER_WINDOWS = 2250
 QUERY_SECONDS = 24.0

@@ -214,9 +214,6 @@ READS_SHARED = [b for b in BENCHES if b not in ("ingest.py", "scale.py", "search
                                                  "torch_dataset.py")]
 
 
-@pytest.mark.xfail(strict=True, reason="bench/search.py imports tests.search.reference (a re-export of "
-                   "pipeline.search.reference): when it imports pipeline.search.reference instead, delete "
-                   "tests/search/reference.py and this marker")
 def test_no_benchmark_imports_the_tests():
     import ast
 
