@@ -388,6 +388,45 @@ def test_catalog_still_works_after_the_warehouse_folder_moves(tmp_path):
 _INGEST_SNAPSHOT = re.compile(r"ingest (\d+)_\S+ [0-9a-f]+")  # one take (--commit-takes 1): its id and commit
 
 
+def _speakers_in_commit_order(catalog: Path) -> list[int]:
+    """The speaker of each one-take ingest snapshot so far, read from the SQLite catalog as a bystander."""
+    try:
+        con = sqlite3.connect(f"file:{catalog}?mode=ro", uri=True, timeout=0.2)
+        try:
+            rows = con.execute("SELECT commit_message FROM ducklake_snapshot_changes ORDER BY snapshot_id").fetchall()
+        finally:
+            con.close()
+    except sqlite3.Error:  # not created yet, or mid-creation
+        return []
+    return [int(m.group(1)) for (msg,) in rows if msg and (m := _INGEST_SNAPSHOT.fullmatch(msg))]
+
+
+def _make_commits_interleave(procs: dict[int, subprocess.Popen], catalog: Path, timeout: float = 150.0) -> None:
+    """Pause (SIGSTOP) the process that committed last until the other one commits, until the commit order
+    changes hands twice, whatever the two start-up times are. A process paused for long may hold the catalog's
+    write lock, so it is let go a moment now and then."""
+    paused, paused_at, deadline = None, 0.0, time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline and any(p.poll() is None for p in procs.values()):
+            order = _speakers_in_commit_order(catalog)
+            if sum(a != b for a, b in zip(order, order[1:])) >= 2:
+                return
+            last = order[-1] if order else None
+            if last is not None and paused != last:
+                if paused is not None:
+                    os.kill(procs[paused].pid, signal.SIGCONT)
+                os.kill(procs[last].pid, signal.SIGSTOP)
+                paused, paused_at = last, time.monotonic()
+            elif paused is not None and time.monotonic() - paused_at > 2.0:
+                os.kill(procs[paused].pid, signal.SIGCONT)
+                time.sleep(0.05)
+                paused = None
+            time.sleep(0.01)
+    finally:
+        if paused is not None:
+            os.kill(procs[paused].pid, signal.SIGCONT)
+
+
 @pytest.mark.slow
 def test_two_processes_ingest_different_speakers_into_one_warehouse_at_once(tmp_path, prefect_harness):
     from prefect.settings import PREFECT_API_URL
@@ -395,15 +434,19 @@ def test_two_processes_ingest_different_speakers_into_one_warehouse_at_once(tmp_
     # both clients of the session's Prefect test server: neither starts a temporary one of its own
     api = {"PREFECT_API_URL": PREFECT_API_URL.value()} if PREFECT_API_URL.value() else {}
     takes = tuple(DemoTake(f"{spk}_{name}_0_{i}_{i}", spk, 2.0, spk * 100 + i)
-                  for spk, name in ((2, "scott"), (10, "kieks")) for i in range(9, 25))  # long enough to overlap
+                  for spk, name in ((2, "scott"), (10, "kieks")) for i in range(9, 25))
     write_demo_corpus(tmp_path / "src", takes)
     wh = Warehouse(tmp_path / "wh")  # absent: both processes create it, too
     procs = {spk: subprocess.Popen(
         [sys.executable, "-m", "gesturedb.cli", "ingest", str(tmp_path / "src"), "--warehouse", str(wh.root),
-         "--speakers", str(spk), "--workers", "1", "--commit-takes", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, env={**ENV, "PREFECT_HOME": str(tmp_path / f"prefect-{spk}"), **api}) for spk in (2, 10)}
+         "--speakers", str(spk), "--workers", "1", "--commit-takes", "1"], cwd=ROOT, stdout=subprocess.DEVNULL,
+        stderr=(tmp_path / f"err-{spk}.txt").open("w"),  # a file, not a pipe nobody reads while they run
+        env={**ENV, "PREFECT_HOME": str(tmp_path / f"prefect-{spk}"), **api}) for spk in (2, 10)}
+    # One process may start seconds before the other and finish alone: pausing the one ahead makes them overlap
+    _make_commits_interleave(procs, wh.catalog_path)
     for spk, proc in procs.items():
-        out, err = proc.communicate(timeout=180)
+        proc.wait(timeout=180)
+        err = (tmp_path / f"err-{spk}.txt").read_text()
         assert proc.returncode == 0, err
         assert "ingest: 16 takes: 16 ok, 0 skipped, 0 failed" in err, err
     assert query(wh, "SELECT speaker_id, count(*) AS n, count(DISTINCT take_id) AS takes FROM takes "
