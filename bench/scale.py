@@ -430,6 +430,7 @@ def run_scale(scale: int, corpus: Path, tmp: Path, args: argparse.Namespace, bas
     t0 = time.perf_counter()
     report = maintain(wh, keep_days=0)
     out["maintain_seconds"] = round(time.perf_counter() - t0, 3)
+    out["maintain_step_seconds"] = report.step_seconds
     out["files_after_maintain"] = data_file_count(wh)
     out["disk_files_after_maintain"] = disk_files(wh)
     out["snapshots_expired"] = len(report.expired)
@@ -464,6 +465,8 @@ def growth(results: dict[int, dict]) -> dict:
                "files_before_maintain": (ra["files_before_maintain"], rb["files_before_maintain"]),
                "files_after_maintain": (ra["files_after_maintain"], rb["files_after_maintain"]),
                "disk_files_before_maintain": (ra["disk_files_before_maintain"], rb["disk_files_before_maintain"])}
+    for step in set(ra["maintain_step_seconds"]) & set(rb["maintain_step_seconds"]):
+        figures[f"maintain_{step}_seconds"] = (ra["maintain_step_seconds"][step], rb["maintain_step_seconds"][step])
     if DASK in ra["ingest"] and DASK in rb["ingest"]:
         figures["ingest_dask_flow_seconds"] = (ra["ingest"][DASK]["flow_seconds"], rb["ingest"][DASK]["flow_seconds"])
     for when in ("before_maintain", "after_maintain"):
@@ -545,6 +548,8 @@ def print_report(results: dict[int, dict], summary: dict) -> None:
     row("parquet files on disk before", lambda r: r["disk_files_before_maintain"])
     row("parquet files on disk after", lambda r: r["disk_files_after_maintain"])
     row("maintain s", lambda r: r["maintain_seconds"])
+    for step in ("flush", "rewrite", "merge", "expire", "cleanup"):
+        row(f"  {step} s", lambda r, step=step: r["maintain_step_seconds"].get(step, "-"))
     row("search db windows", lambda r: r["search_db"]["windows"])
     row("search db load s (lake)", lambda r: r["search_db"]["lake_seconds"])
     row("search db load s (plain parquet)", lambda r: r["search_db"]["parquet_seconds"])

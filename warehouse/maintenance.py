@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from warehouse.lake import ALIAS, transaction, with_retry
@@ -19,6 +20,7 @@ class MaintenanceReport:
     protected: list[int]
     disk_before: int | None = None  # Parquet files under a local lake's data folder, older snapshots' included
     disk_after: int | None = None
+    step_seconds: dict[str, float] = field(default_factory=dict)  # flush, rewrite, merge, expire, cleanup
 
     @property
     def line(self) -> str:
@@ -68,9 +70,11 @@ def compact(wh: Warehouse) -> None:
 FILE_GRACE_MINUTES = 15.0
 
 
-def _step(con, sql: str, params: list | None = None) -> None:
-    """One maintenance call in its own transaction, under the commit lock, retried on a conflict."""
+def _step(con, sql: str, params: list | None = None) -> float:
+    """One maintenance call in its own transaction, under the commit lock, retried on a conflict; its seconds."""
+    t0 = time.perf_counter()
     with_retry(lambda: transaction(con, lambda: con.execute(sql, params or [])))
+    return round(time.perf_counter() - t0, 3)
 
 
 def maintain(wh: Warehouse, keep_days: float = 7.0,
@@ -79,10 +83,10 @@ def maintain(wh: Warehouse, keep_days: float = 7.0,
     and delete the files no snapshot has needed for `grace_minutes`."""
     con = wh.connection()
     before, disk_before = data_file_count(wh), disk_file_count(wh)
-    _step(con, f"CALL ducklake_flush_inlined_data('{ALIAS}')")
-    # every file with deleted rows written anew without them (a replaced take), first
-    _step(con, f"CALL ducklake_rewrite_data_files('{ALIAS}', delete_threshold => 0.0)")
-    _step(con, f"CALL ducklake_merge_adjacent_files('{ALIAS}')")  # so that the rewritten ones merge too
+    steps = {"flush": _step(con, f"CALL ducklake_flush_inlined_data('{ALIAS}')"),
+             # every file with deleted rows written anew without them (a replaced take), first
+             "rewrite": _step(con, f"CALL ducklake_rewrite_data_files('{ALIAS}', delete_threshold => 0.0)"),
+             "merge": _step(con, f"CALL ducklake_merge_adjacent_files('{ALIAS}')")}  # the rewritten ones too
     protected = sorted({int(r[0]) for r in con.execute(
         "SELECT DISTINCT train_snapshot FROM encoders WHERE train_snapshot IS NOT NULL").fetchall()})
     newest = con.execute(f"SELECT max(snapshot_id) FROM ducklake_snapshots('{ALIAS}')").fetchone()[0]
@@ -92,8 +96,8 @@ def maintain(wh: Warehouse, keep_days: float = 7.0,
         [float(keep_days)]).fetchall()]
     expire = [s for s in old if s not in protected and s != newest]
     if expire:
-        _step(con, f"CALL ducklake_expire_snapshots('{ALIAS}', versions => {expire})")
-    _step(con, f"CALL ducklake_cleanup_old_files('{ALIAS}', older_than => "
-               "now() - to_microseconds(CAST(? * 60e6 AS BIGINT)))", [float(grace_minutes)])
+        steps["expire"] = _step(con, f"CALL ducklake_expire_snapshots('{ALIAS}', versions => {expire})")
+    steps["cleanup"] = _step(con, f"CALL ducklake_cleanup_old_files('{ALIAS}', older_than => "
+                                  "now() - to_microseconds(CAST(? * 60e6 AS BIGINT)))", [float(grace_minutes)])
     return MaintenanceReport(before, data_file_count(wh), expire, [p for p in protected if p in old], disk_before,
-                             disk_file_count(wh))
+                             disk_file_count(wh), steps)

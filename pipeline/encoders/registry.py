@@ -24,7 +24,7 @@ ENCODER_MODULES = (
     "pipeline.encoders.mfcc_units",
     "pipeline.encoders.vqwav2vec.kind",
     "pipeline.encoders.text_minilm",
-    "pipeline.encoders.fgd_autoencoder",
+    "pipeline.encoders.fgd_kind",
 )
 INPUTS = ("poses", "audio", "words")
 PROFILES = ("small", "paper")

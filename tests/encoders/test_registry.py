@@ -37,6 +37,26 @@ def test_every_group_has_its_kinds():
     assert kinds["text_minilm"].reads == "words" and kinds["text_minilm"].trains_on is None
 
 
+def test_listing_kinds_and_the_package_names_load_no_torch():
+    """Which encoders exist (every search-database load, `--kind` check and encoder lookup asks) is known
+    without torch; a model's name, taken from its package, brings torch in."""
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    code = ("import sys; from pipeline.encoders import registry; registry.groups(); "
+            "[k.config_type() for k in registry.encoder_kinds() if k.config_type]; import warehouse.search_db; "
+            "print('torch' in sys.modules); from pipeline.encoders.gesture_vqvae import GestureVQVAE; "
+            "print('torch' in sys.modules, GestureVQVAE.__module__)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == ["False", "True", "pipeline.encoders.gesture_vqvae.model"], out.stderr
+    with pytest.raises(AttributeError, match="no attribute 'Nothing'"):
+        from pipeline.encoders import phase_pae
+
+        phase_pae.Nothing  # noqa: B018
+
+
 def test_audio_trains_vqwav2vec_by_default_and_mfcc_units_by_name():
     vq = kind_for_training("audio", TrainRequest())
     assert vq.name == "audio_units_vqwav2vec" and vq.trains_on == "audio"

@@ -7,29 +7,15 @@ public API, so callers import them from here.
 """
 from __future__ import annotations
 
-from pipeline.encoders.gesture_vqvae.config import ENCODE_SCOPES, SIGNATURE_SPACES, VQVAEConfig
-from pipeline.encoders.gesture_vqvae.encode import (
-    SIGNATURE_REPEATS,
-    code_signatures,
-    decode_codes,
-    encode_takes,
-    encode_takes_whole,
-    signatures_as_features,
-    window_plan,
-)
-from pipeline.encoders.gesture_vqvae.model import (
-    EMACodebook,
-    GestureVQVAE,
-    TrainedVQVAE,
-    state_for_checkpoint,
-    trained_from_checkpoint,
-)
-from pipeline.encoders.gesture_vqvae.train import train_vqvae, window_batches
-from pipeline.encoders.normalizer import fit_normalizer  # the normaliser train_vqvae fits, for callers building models
+from pipeline.encoders.lazy_exports import lazy_exports
 
-__all__ = [
-    "ENCODE_SCOPES", "SIGNATURE_REPEATS", "SIGNATURE_SPACES", "EMACodebook", "GestureVQVAE", "TrainedVQVAE",
-    "VQVAEConfig", "code_signatures", "decode_codes", "encode_takes", "encode_takes_whole", "fit_normalizer",
-    "signatures_as_features", "state_for_checkpoint", "train_vqvae", "trained_from_checkpoint", "window_batches",
-    "window_plan",
-]
+# public name -> the submodule it lives in; imported on first use, so the registry's import of `kind` loads no torch
+_EXPORTS = {
+    "ENCODE_SCOPES": "config", "SIGNATURE_SPACES": "config", "VQVAEConfig": "config", "SIGNATURE_REPEATS": "encode",
+    "code_signatures": "encode", "decode_codes": "encode", "encode_takes": "encode", "encode_takes_whole": "encode",
+    "signatures_as_features": "encode", "window_plan": "encode", "EMACodebook": "model", "GestureVQVAE": "model",
+    "TrainedVQVAE": "model", "state_for_checkpoint": "model", "trained_from_checkpoint": "model",
+    "fit_normalizer": "pipeline.encoders.normalizer", "train_vqvae": "train", "window_batches": "train",
+}
+__all__ = list(_EXPORTS)
+__getattr__ = lazy_exports(__name__, _EXPORTS)

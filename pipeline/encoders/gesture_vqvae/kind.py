@@ -1,10 +1,9 @@
 """The `gesture_vqvae` encoder kind: how the registry trains, loads and encodes with a gesture VQ-VAE."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from pipeline.encoders.gesture_vqvae.config import VQVAEConfig
-from pipeline.encoders.gesture_vqvae.encode import code_signatures, encode_takes
-from pipeline.encoders.gesture_vqvae.model import TrainedVQVAE, state_for_checkpoint, trained_from_checkpoint
-from pipeline.encoders.gesture_vqvae.train import train_vqvae
 from pipeline.encoders.registry import (
     EncoderInput,
     EncoderKind,
@@ -17,8 +16,18 @@ from pipeline.encoders.registry import (
 )
 from pipeline.encoders.released import normalizer_metrics, pose_training_inputs
 
+if TYPE_CHECKING:
+    from pipeline.encoders.gesture_vqvae.model import TrainedVQVAE
+
+# The model, training and encoding modules (torch) load inside the functions below: registering the kind, which
+# every lookup of names and groups does, imports only the config.
+
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
+    from pipeline.encoders.gesture_vqvae.encode import code_signatures
+    from pipeline.encoders.gesture_vqvae.model import state_for_checkpoint
+    from pipeline.encoders.gesture_vqvae.train import train_vqvae
+
     fitted = fit_trained_model(VQVAEConfig, train_vqvae, state_for_checkpoint, data, request,
                                prepare=pose_training_inputs, extra_metrics=normalizer_metrics)
     fitted.n_codes = fitted.model.config.n_codes
@@ -27,10 +36,14 @@ def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
 
 
 def _load(stored: StoredEncoder) -> TrainedVQVAE:
+    from pipeline.encoders.gesture_vqvae.model import trained_from_checkpoint
+
     return trained_from_checkpoint(stored.state)
 
 
 def _encode(trained: TrainedVQVAE, item: EncoderInput, config: dict) -> dict:
+    from pipeline.encoders.gesture_vqvae.encode import encode_takes
+
     return {"gesture_codes": encode_takes(trained, [item.poses])[0]}
 
 

@@ -7,32 +7,16 @@ API, so callers import them from here.
 """
 from __future__ import annotations
 
-from pipeline.encoders.normalizer import fit_normalizer  # the normaliser train_pae fits, for callers building models
-from pipeline.encoders.phase_pae.config import TIME_AXES, PAEConfig
-from pipeline.encoders.phase_pae.encode import (
-    ENCODE_METHODS,
-    PhaseFeatures,
-    encode_phase,
-    encode_phase_naive,
-    sliding_first_conv,
-)
-from pipeline.encoders.phase_pae.model import (
-    CONV_METHODS,
-    PeriodicAutoencoder,
-    TrainedPAE,
-    fft_parameters,
-    same_conv1d,
-    state_for_checkpoint,
-    take_velocity,
-    trained_from_checkpoint,
-    velocity,
-    window_times,
-)
-from pipeline.encoders.phase_pae.train import pae_loss, train_pae
+from pipeline.encoders.lazy_exports import lazy_exports
 
-__all__ = [
-    "CONV_METHODS", "ENCODE_METHODS", "TIME_AXES", "PAEConfig", "PeriodicAutoencoder", "PhaseFeatures",
-    "TrainedPAE", "encode_phase", "encode_phase_naive", "fft_parameters", "fit_normalizer", "pae_loss",
-    "same_conv1d", "sliding_first_conv", "state_for_checkpoint", "take_velocity", "train_pae",
-    "trained_from_checkpoint", "velocity", "window_times",
-]
+# public name -> the submodule it lives in; imported on first use, so the registry's import of `kind` loads no torch
+_EXPORTS = {
+    "PAEConfig": "config", "TIME_AXES": "config", "ENCODE_METHODS": "encode", "PhaseFeatures": "encode",
+    "encode_phase": "encode", "encode_phase_naive": "encode", "sliding_first_conv": "encode", "CONV_METHODS": "model",
+    "PeriodicAutoencoder": "model", "TrainedPAE": "model", "fft_parameters": "model", "same_conv1d": "model",
+    "state_for_checkpoint": "model", "take_velocity": "model", "trained_from_checkpoint": "model",
+    "velocity": "model", "window_times": "model", "fit_normalizer": "pipeline.encoders.normalizer",
+    "pae_loss": "train", "train_pae": "train",
+}
+__all__ = list(_EXPORTS)
+__getattr__ = lazy_exports(__name__, _EXPORTS)

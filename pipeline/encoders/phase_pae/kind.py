@@ -1,10 +1,9 @@
 """The `phase_pae` encoder kind: how the registry trains, loads and encodes with a phase PAE."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from pipeline.encoders.phase_pae.config import PAEConfig
-from pipeline.encoders.phase_pae.encode import encode_phase
-from pipeline.encoders.phase_pae.model import TrainedPAE, state_for_checkpoint, trained_from_checkpoint
-from pipeline.encoders.phase_pae.train import train_pae
 from pipeline.encoders.registry import (
     EncoderInput,
     EncoderKind,
@@ -17,17 +16,29 @@ from pipeline.encoders.registry import (
 )
 from pipeline.encoders.released import normalizer_metrics, pose_training_inputs
 
+if TYPE_CHECKING:
+    from pipeline.encoders.phase_pae.model import TrainedPAE
+
+# torch loads inside the functions below: registering the kind imports only the config.
+
 
 def _fit(data: TrainingSet, request: TrainRequest) -> Fitted:
+    from pipeline.encoders.phase_pae.model import state_for_checkpoint
+    from pipeline.encoders.phase_pae.train import train_pae
+
     return fit_trained_model(PAEConfig, train_pae, state_for_checkpoint, data, request,
                              prepare=pose_training_inputs, extra_metrics=normalizer_metrics)
 
 
 def _load(stored: StoredEncoder) -> TrainedPAE:
+    from pipeline.encoders.phase_pae.model import trained_from_checkpoint
+
     return trained_from_checkpoint(stored.state)
 
 
 def _encode(trained: TrainedPAE, item: EncoderInput, config: dict) -> dict:
+    from pipeline.encoders.phase_pae.encode import encode_phase
+
     return {"phase": encode_phase(trained, item.poses)}
 
 

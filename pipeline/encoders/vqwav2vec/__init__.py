@@ -10,12 +10,13 @@ something trains.
 """
 from __future__ import annotations
 
-from pipeline.encoders.vqwav2vec.checkpoint import CheckpointError, load_vqwav2vec
-from pipeline.encoders.vqwav2vec.config import DEFAULT_CONV_LAYERS, VqWav2VecConfig, VqWav2VecTrainConfig
-from pipeline.encoders.vqwav2vec.encode import encode_units_vqwav2vec
-from pipeline.encoders.vqwav2vec.model import ConvFeatureExtractor, GumbelQuantizer, KmeansQuantizer, VqWav2Vec
+from pipeline.encoders.lazy_exports import lazy_exports
 
-__all__ = [
-    "DEFAULT_CONV_LAYERS", "CheckpointError", "ConvFeatureExtractor", "GumbelQuantizer", "KmeansQuantizer",
-    "VqWav2Vec", "VqWav2VecConfig", "VqWav2VecTrainConfig", "encode_units_vqwav2vec", "load_vqwav2vec",
-]
+# public name -> the submodule it lives in; imported on first use, so the registry's import of `kind` loads no torch
+_EXPORTS = {
+    "CheckpointError": "checkpoint", "load_vqwav2vec": "checkpoint", "DEFAULT_CONV_LAYERS": "config",
+    "VqWav2VecConfig": "config", "VqWav2VecTrainConfig": "config", "encode_units_vqwav2vec": "encode",
+    "ConvFeatureExtractor": "model", "GumbelQuantizer": "model", "KmeansQuantizer": "model", "VqWav2Vec": "model",
+}
+__all__ = list(_EXPORTS)
+__getattr__ = lazy_exports(__name__, _EXPORTS)

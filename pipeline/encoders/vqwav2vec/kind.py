@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pipeline.contract import UNITS_PER_GROUP
 from pipeline.encoders.registry import (
@@ -15,11 +16,14 @@ from pipeline.encoders.registry import (
     TrainRequest,
     register,
 )
-from pipeline.encoders.vqwav2vec.checkpoint import load_vqwav2vec
 from pipeline.encoders.vqwav2vec.config import VqWav2VecConfig, VqWav2VecTrainConfig
-from pipeline.encoders.vqwav2vec.encode import encode_units_vqwav2vec
-from pipeline.encoders.vqwav2vec.model import VqWav2Vec
 from pipeline.formats.fingerprints import sha256_file
+
+if TYPE_CHECKING:
+    from pipeline.encoders.vqwav2vec.model import VqWav2Vec
+
+# The model, checkpoint and encoding modules (torch) load inside the functions below: registering the kind
+# imports only the configs.
 
 
 def _register_checkpoint(request: TrainRequest) -> Fitted:
@@ -29,6 +33,8 @@ def _register_checkpoint(request: TrainRequest) -> Fitted:
     trained one, so encoding needs neither the user's file nor --trust-checkpoint again, and works where
     that file is out of reach (S3 warehouses, Dask workers on other hosts).
     """
+    from pipeline.encoders.vqwav2vec.checkpoint import load_vqwav2vec
+
     model = load_vqwav2vec(request.checkpoint, trust_checkpoint=request.trust_checkpoint)  # refuses without trust
     sha = sha256_file(request.checkpoint)
     config = {"quantizer": model.kind, "source": os.path.abspath(request.checkpoint),
@@ -47,6 +53,9 @@ def _fit(data: TrainingSet | None, request: TrainRequest) -> Fitted:
 
 
 def _load(stored: StoredEncoder) -> VqWav2Vec:
+    from pipeline.encoders.vqwav2vec.checkpoint import load_vqwav2vec
+    from pipeline.encoders.vqwav2vec.model import VqWav2Vec
+
     if stored.state is None and stored.checkpoint and Path(stored.checkpoint).is_absolute():
         # a row of a file registered before weights were copied into the warehouse: it still points at it
         if sha256_file(stored.checkpoint) != stored.weights_sha256:
@@ -60,6 +69,8 @@ def _load(stored: StoredEncoder) -> VqWav2Vec:
 
 
 def _encode(model: VqWav2Vec, item: EncoderInput, config: dict) -> dict:
+    from pipeline.encoders.vqwav2vec.encode import encode_units_vqwav2vec
+
     return {"audio_units": encode_units_vqwav2vec(model, item.audio)}
 
 
