@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from flows.ingest import IngestSummary, run_ingest
+from flows.runners import one_cluster_for_all_flows
 from pipeline.demo.corpus import DEMO_TAKES, DemoTake, write_demo_corpus
 from pipeline.search.options import SearchChoices
 
@@ -69,6 +70,15 @@ def run_demo(warehouse: str | Path, corpus: str | Path | None = None, workers: i
     if not quiet:
         print(f"demo: wrote {len(written)} BEAT-format takes to {corpus} in {time.perf_counter() - t0:.1f} s",
               file=sys.stderr, flush=True)
+    with one_cluster_for_all_flows(runner, workers) as each_flow_runner:
+        return _ingest_train_encode_generate(warehouse, corpus, workers, each_flow_runner, quiet, train, steps,
+                                             released, text_model)
+
+
+def _ingest_train_encode_generate(warehouse: Path, corpus: Path, workers: int, runner: str, quiet: bool,
+                                  train: bool, steps: int | None, released: bool,
+                                  text_model: str | Path | None) -> DemoResult:
+    """The demo's flows on its corpus, each on `runner`."""
     preset = {"split_rule": "qpgesture", "take_types": [0]} if released else {}
     ingest = run_ingest(corpus, warehouse, workers=workers, runner=runner, quiet=quiet, **preset)
     if not train:

@@ -17,7 +17,7 @@ from flows.runners import current_run_id, describe_task_runner, parse_runner, ta
 from pipeline.encoders.registry import check_kind_names, encoder_kind, groups, kinds_of_group
 from warehouse.features import encoder_input, list_takes
 from warehouse.maintenance import compact
-from warehouse.models import LoadedEncoder, find_encoder, load_encoder
+from warehouse.models import LoadedEncoder, find_encoder, keep_loaded, load_encoder, loaded_encoder
 from warehouse.queries import TakeInfo
 from warehouse.rows import derived_table
 from warehouse.runs import record_run
@@ -75,14 +75,14 @@ class EncodeSummary:
         return f"encode: {'; '.join(parts) or 'nothing to do'} in {self.seconds:.1f} s"
 
 
-@task(name="encode-take", task_run_name="encode-{enc.kind.group}-{take.take_id}", cache_policy=NO_CACHE,
+@task(name="encode-take", task_run_name="encode-{group}-{take.take_id}", cache_policy=NO_CACHE,
       retries=1, retry_delay_seconds=0.5, retry_condition_fn=lambda t, r, s: isinstance(
           s.result(raise_on_failure=False), OSError))
-def encode_take(wh: Warehouse, enc: LoadedEncoder, take: TakeInfo) -> EncodeOutcome:
+def encode_take(wh: Warehouse, group: str, encoder_id: str, take: TakeInfo) -> EncodeOutcome:
     """Encode one take with one encoder into its rows (the flow stores them, a group per transaction), unless
-    they are already stored."""
+    they are already stored. The task names its encoder by id: the model is this process's loaded one."""
     t0 = time.perf_counter()
-    eid, group = enc.encoder_id, enc.kind.group
+    enc, eid = loaded_encoder(wh, encoder_id), encoder_id
     if wh.has_derived(enc.kind.tables, take.take_id, eid, take.commit_id):
         return EncodeOutcome(group, eid, take.take_id, "skipped", seconds=time.perf_counter() - t0)
     tables = encode_tables(wh, enc, take)
@@ -135,7 +135,7 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
     summary = EncodeSummary()
     takes = list_takes(wh, speakers)
     # a group or kind name -> its newest encoder, unless --encoder names one of that group
-    encoders = [load_encoder(wh, name, named.get(_group(name))) for name in names]
+    encoders = [keep_loaded(wh, load_encoder(wh, name, named.get(_group(name)))) for name in names]
     jobs, done = [], []
     for enc in encoders:  # what is stored already is skipped here, not in a task per take
         stored = wh.derived_takes(enc.kind.tables, enc.encoder_id)
@@ -145,16 +145,19 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
             else:
                 jobs.append((enc, take))
     summary.outcomes += done
-    futures = [encode_take.submit(wh, enc, take) for enc, take in jobs]
+    futures = [encode_take.submit(wh, enc.kind.group, enc.encoder_id, take) for enc, take in jobs]
     index = dict(zip(futures, jobs))
     pending = EncodeGroup(wh)
 
-    def report(done: list[EncodeOutcome]) -> None:
-        for res in done:
+    skipped_here = len(summary.outcomes)  # what the flow skipped before any task: not counted in [n/N]
+
+    def report(batch: list[EncodeOutcome]) -> None:
+        for res in batch:
             summary.outcomes.append(res)
             if not quiet and res.status != "skipped":
                 detail = f"{res.rows} rows" if res.status == "ok" else res.message
-                print(f"[{len(summary.outcomes) - len(done):>{len(str(len(futures)))}}/{len(futures)}] {res.status:<7} "
+                n = len(summary.outcomes) - skipped_here
+                print(f"[{n:>{len(str(len(futures)))}}/{len(futures)}] {res.status:<7} "
                       f"{res.group:<8} {res.take_id:<24} {detail}  {res.seconds:.2f} s", file=sys.stderr, flush=True)
 
     try:

@@ -54,9 +54,40 @@ def task_runner(spec: RunnerSpec):
     # One thread per worker process: the work is numpy/torch, which use the cores themselves, and each
     # thread keeps its own lake connection. No dashboard (nothing to reach it from here). Errors only: a clean
     # shutdown otherwise logs "Worker process still alive after 4.0 seconds, killing" for an idle worker.
-    return DaskTaskRunner(cluster_class="distributed.LocalCluster", cluster_kwargs={
-        "n_workers": spec.workers, "processes": True, "threads_per_worker": 1, "dashboard_address": None,
-        "silence_logs": logging.ERROR})
+    return DaskTaskRunner(cluster_class="distributed.LocalCluster", cluster_kwargs=local_cluster_kwargs(spec.workers))
+
+
+def local_cluster_kwargs(workers: int) -> dict:
+    """The LocalCluster of dask-local:N: N worker processes of one thread, no dashboard, errors only."""
+    return {"n_workers": workers, "processes": True, "threads_per_worker": 1, "dashboard_address": None,
+            "silence_logs": logging.ERROR}
+
+
+# scheduler address -> the dask-local:N that a command's one cluster stands for (the runs table's name for it)
+_SHARED_LOCAL: dict[str, str] = {}
+
+
+@contextmanager
+def one_cluster_for_all_flows(runner: str, workers: int = 0) -> Iterator[str]:
+    """The --runner to give each flow of a command that runs several (the demo): for dask-local:N one
+    LocalCluster for all of them, started here, so its workers start and import once instead of once per
+    flow; any other runner as it is. The runs table still says dask-local:N."""
+    spec = parse_runner(runner, workers)
+    if spec.kind != "dask-local":
+        yield runner
+        return
+    from distributed import LocalCluster
+
+    from flows.settings import flow_settings
+
+    # the workers inherit the Prefect API URL at their start, so the settings come first
+    with flow_settings(), workers_reach_this_prefect(spec), LocalCluster(**local_cluster_kwargs(spec.workers)) as cluster:
+        address = cluster.scheduler_address
+        _SHARED_LOCAL[address] = f"dask-local:{spec.workers}"
+        try:
+            yield address.replace("tcp://", "dask://")
+        finally:
+            _SHARED_LOCAL.pop(address, None)
 
 
 def current_run_id() -> str | None:
@@ -77,7 +108,7 @@ def describe_task_runner() -> str:
     if name == "DaskTaskRunner":
         address = getattr(runner, "address", None)
         if address:
-            return address.replace("tcp://", "dask://")
+            return _SHARED_LOCAL.get(address) or address.replace("tcp://", "dask://")
         return f"dask-local:{(getattr(runner, 'cluster_kwargs', None) or {}).get('n_workers', '?')}"
     if name == "ThreadPoolTaskRunner":
         return f"threads:{getattr(runner, '_max_workers', None) or getattr(runner, 'max_workers', '?')}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import threading
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -183,3 +184,36 @@ def load_encoder(wh: Warehouse, group: str, encoder_id: str | None = None) -> Lo
     state = load_state(wh, record) if ours else None
     stored = StoredEncoder(record.encoder_id, record.config, state, record.checkpoint, record.weights_sha256)
     return LoadedEncoder(kind, record, kind.load(stored))
+
+
+# (lake, encoder id) -> the loaded encoder, per process, so that a task gets its model by id: a Dask worker loads
+# each encoder once for all its tasks instead of every task carrying the model (the text encoder is ~90 MB) in
+# the graph, and the flow's own threads share what the flow loaded. An id names its weights: no entry goes stale.
+_LOADED: dict[tuple[str, str, str], LoadedEncoder] = {}
+_LOADED_MOST = 8
+_LOADED_LOCK = threading.Lock()
+
+
+def _loaded_key(wh: Warehouse, encoder_id: str) -> tuple[str, str, str]:
+    return (wh.location.catalog, wh.location.data_path, encoder_id)
+
+
+def keep_loaded(wh: Warehouse, enc: LoadedEncoder) -> LoadedEncoder:
+    """Remember a loaded encoder for `loaded_encoder` in this process; returns it."""
+    with _LOADED_LOCK:
+        _LOADED[_loaded_key(wh, enc.encoder_id)] = enc
+        while len(_LOADED) > _LOADED_MOST:  # the oldest first: a long-lived worker meets many encoders
+            _LOADED.pop(next(iter(_LOADED)))
+    return enc
+
+
+def loaded_encoder(wh: Warehouse, encoder_id: str) -> LoadedEncoder:
+    """The encoder `encoder_id`, loaded once per process (and lake)."""
+    with _LOADED_LOCK:
+        enc = _LOADED.get(_loaded_key(wh, encoder_id))
+        if enc is None:  # loading under the lock: two threads of one worker load it once
+            enc = load_encoder(wh, "", encoder_id)
+            _LOADED[_loaded_key(wh, encoder_id)] = enc
+            while len(_LOADED) > _LOADED_MOST:
+                _LOADED.pop(next(iter(_LOADED)))
+    return enc

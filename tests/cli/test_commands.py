@@ -99,12 +99,16 @@ def test_encode_writes_codes_of_the_newest_encoder_once(trained, capsys):
     newest, = sql_json(wh, "SELECT encoder_id FROM encoders WHERE kind = 'gesture_vqvae' "
                            f"AND encoder_id <> '{fixture_ids['gesture']}'", capsys)
     assert newest["encoder_id"] == printed.split()[-1]  # the one the fixture's `gesturedb train` made
-    assert main(["encode", "--warehouse", str(wh), "--kind", "gesture", "--workers", "2", "--quiet"]) == 0
+    assert main(["encode", "--warehouse", str(wh), "--kind", "gesture", "--workers", "2"]) == 0
+    # one progress line per take, counted 1..N whatever order the takes finish in and however they are grouped
+    shown = re.findall(r"^\[\s*(\d+)/(\d+)\] ok +gesture +(\S+) ", capsys.readouterr().err, re.M)
     query = (f"SELECT take_id, count(*) AS n FROM gesture_codes WHERE encoder_id = '{newest['encoder_id']}' "
              "GROUP BY take_id ORDER BY take_id")
     counts = {r["take_id"]: r["n"] for r in sql_json(wh, query, capsys)}
     # one code per 8 frames at 60 fps of every take, whatever its split
     assert counts == {take: round(seconds * 60) // 8 for take, (_, seconds) in source_takes(root).items()}
+    assert sorted(int(n) for n, _, _ in shown) == list(range(1, len(counts) + 1)), shown
+    assert {int(total) for _, total, _ in shown} == {len(counts)} and sorted(t for _, _, t in shown) == sorted(counts)
     # only the gesture encoder ran: the other kinds still have just the fixture's rows
     phase = sql_json(wh, "SELECT DISTINCT encoder_id FROM phase", capsys)
     assert phase == [{"encoder_id": fixture_ids["phase"]}]

@@ -38,6 +38,8 @@ def _gesturedb(env, *args: str, timeout: float = 400) -> subprocess.CompletedPro
                          timeout=timeout, env=env, cwd=REPO)
     assert out.returncode == 0, (args, out.stderr[-3000:])
     assert "Traceback" not in out.stdout + out.stderr
+    # e.g. Dask's "Sending large graph": tasks name their encoders by id, they do not carry the models
+    assert "UserWarning" not in out.stderr, out.stderr[-3000:]
     return out
 
 
