@@ -236,10 +236,44 @@ def test_the_benchmarks_run_once_read_no_shared_folder():
     assert [b for b in BENCHES if b not in READS_SHARED and finds_shared((ROOT / "bench" / b).read_text())] == []
 
 
+# Runs at once: each bench is mostly one core of a cold Python, so two side by side keep both cores busy.
+AT_ONCE = 2
+
+
+def _arguments(bench: str, with_shared: bool) -> tuple[str, ...]:
+    # encoders.py without ../shared: the throughput part reads nothing from it and the run with it covers it
+    return ("--parts", "units") if bench == "encoders.py" and not with_shared else ()
+
+
+@pytest.fixture(scope="module")
+def bench_runs(request, tmp_path_factory, prefect_harness):
+    """(bench, with_shared) -> the future of its `_run`, for every bench test the session selected: started
+    together, AT_ONCE at a time, the longest first, when the first of them runs."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    wanted = [(item.callspec.params["bench"], item.originalname == "test_bench_runs_tiny_with_shared")
+              for item in request.session.items if item.module is request.module and hasattr(item, "callspec")]
+    longest_first = ("scale.py", "torch_dataset.py", "ingest.py", "encoders.py", "search_load.py")
+    wanted.sort(key=lambda w: (longest_first.index(w[0]) if w[0] in longest_first else len(longest_first), not w[1]))
+    shared_dir = None
+    try:
+        shared_dir = request.getfixturevalue("shared_dir") if any(w for _, w in wanted) else None
+    except pytest.skip.Exception:  # no ../shared outside CI: its tests skip on their own, the others run
+        wanted = [w for w in wanted if not w[1]]
+    pool = ThreadPoolExecutor(max_workers=AT_ONCE)
+    runs = {}
+    for bench, with_shared in wanted:
+        tmp = tmp_path_factory.mktemp(f"bench-{bench[:-3]}-{'shared' if with_shared else 'none'}")
+        shared = shared_dir if with_shared else tmp / "no-shared-here"
+        runs[(bench, with_shared)] = pool.submit(_run, bench, shared, tmp, *_arguments(bench, with_shared))
+    yield runs
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("bench", READS_SHARED)
-def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path, prefect_harness):
-    summary, out = _run(bench, shared_dir, tmp_path)
+def test_bench_runs_tiny_with_shared(bench, shared_dir, bench_runs):
+    summary, out = bench_runs[(bench, True)].result()
     if bench == "preview.py":  # the real-skeleton BVH, drawn by both drawers (frames of 120 px: 3 px lines)
         assert summary["motion"] == "shared"
         check_preview(summary, out)
@@ -253,10 +287,8 @@ def test_bench_runs_tiny_with_shared(bench, shared_dir, tmp_path, prefect_harnes
 
 @pytest.mark.slow
 @pytest.mark.parametrize("bench", BENCHES)
-def test_bench_runs_tiny_without_shared(bench, tmp_path, prefect_harness):
-    missing = tmp_path / "no-shared-here"
-    # encoders.py: the throughput part reads nothing from ../shared and the run with it covers it
-    summary, out = _run(bench, missing, tmp_path, *(["--parts", "units"] if bench == "encoders.py" else []))
+def test_bench_runs_tiny_without_shared(bench, bench_runs):
+    summary, out = bench_runs[(bench, False)].result()
     if bench == "preview.py":  # the demo corpus's motion stands in for the shared fixture
         assert summary["motion"] == "demo"
         check_preview(summary, out)
