@@ -198,12 +198,17 @@ def _loaded_key(wh: Warehouse, encoder_id: str) -> tuple[str, str, str]:
     return (wh.location.catalog, wh.location.data_path, encoder_id)
 
 
+def _remember(wh: Warehouse, enc: LoadedEncoder) -> None:
+    """Under _LOADED_LOCK: keep `enc`, dropping the oldest beyond _LOADED_MOST (a long-lived worker meets many)."""
+    _LOADED[_loaded_key(wh, enc.encoder_id)] = enc
+    while len(_LOADED) > _LOADED_MOST:
+        _LOADED.pop(next(iter(_LOADED)))
+
+
 def keep_loaded(wh: Warehouse, enc: LoadedEncoder) -> LoadedEncoder:
     """Remember a loaded encoder for `loaded_encoder` in this process; returns it."""
     with _LOADED_LOCK:
-        _LOADED[_loaded_key(wh, enc.encoder_id)] = enc
-        while len(_LOADED) > _LOADED_MOST:  # the oldest first: a long-lived worker meets many encoders
-            _LOADED.pop(next(iter(_LOADED)))
+        _remember(wh, enc)
     return enc
 
 
@@ -213,7 +218,5 @@ def loaded_encoder(wh: Warehouse, encoder_id: str) -> LoadedEncoder:
         enc = _LOADED.get(_loaded_key(wh, encoder_id))
         if enc is None:  # loading under the lock: two threads of one worker load it once
             enc = load_encoder(wh, "", encoder_id)
-            _LOADED[_loaded_key(wh, encoder_id)] = enc
-            while len(_LOADED) > _LOADED_MOST:
-                _LOADED.pop(next(iter(_LOADED)))
+            _remember(wh, enc)
     return enc
