@@ -26,9 +26,11 @@ class MaintenanceReport:
     def line(self) -> str:
         disk = (f"; {self.disk_before} -> {self.disk_after} Parquet files on disk"
                 if self.disk_before is not None else "")
+        steps = ", ".join(f"{name} {seconds:.1f} s" for name, seconds in self.step_seconds.items())
         return (f"maintain: {self.files_before} -> {self.files_after} data files in the current tables (rows "
                 f"held in the catalog written out, files with deleted rows rewritten){disk}; expired "
-                f"{len(self.expired)} snapshots; kept {len(self.protected)} that encoders were trained on")
+                f"{len(self.expired)} snapshots; kept {len(self.protected)} that encoders were trained on"
+                + (f"; {steps}" if steps else ""))
 
 
 def disk_file_count(wh: Warehouse) -> int | None:

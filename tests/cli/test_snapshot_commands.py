@@ -71,6 +71,9 @@ def test_maintain_expires_old_snapshots_and_keeps_the_data(two_ingests, capsys):
     assert main(["maintain", "--warehouse", wh, "--keep-days", "0"]) == 0
     line = capsys.readouterr().out
     assert line.startswith("maintain: ") and "expired" in line
+    # where its time went, step by step (the merge is most of it on a large lake)
+    assert re.search(r"; flush [\d.]+ s, rewrite [\d.]+ s, merge [\d.]+ s, expire [\d.]+ s, cleanup [\d.]+ s$",
+                     line.strip()), line
     # the files on disk, not only the current tables' (those grow when rows held in the catalog are written out)
     disk = re.search(r"(\d+) -> (\d+) Parquet files on disk", line)
     assert disk and int(disk.group(2)) == sum(1 for _ in (two_ingests / "data").rglob("*.parquet")), line
