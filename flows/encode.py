@@ -17,7 +17,7 @@ from flows.runners import current_run_id, describe_task_runner, parse_runner, ta
 from pipeline.encoders.registry import check_kind_names, encoder_kind, groups, kinds_of_group
 from warehouse.features import encoder_input, list_takes
 from warehouse.maintenance import compact
-from warehouse.models import LoadedEncoder, find_encoder, keep_loaded, load_encoder, loaded_encoder
+from warehouse.models import LoadedEncoder, find_encoder, forget_loaded, keep_loaded, load_encoder, loaded_encoder
 from warehouse.queries import TakeInfo
 from warehouse.rows import derived_table
 from warehouse.runs import record_run
@@ -170,6 +170,8 @@ def encode(warehouse: str, kinds: list[str] | None = None, encoder_ids: list[str
             report(pending.add(res) if res.status == "ok" else [res])
     finally:
         report(pending.flush())
+        # the models stay loaded no longer than the run in this process (a schedule's server lives for days)
+        forget_loaded(wh, [enc.encoder_id for enc in encoders])
     if summary.count("ok"):
         compact(wh)
     summary.seconds = time.perf_counter() - t0

@@ -212,6 +212,13 @@ def keep_loaded(wh: Warehouse, enc: LoadedEncoder) -> LoadedEncoder:
     return enc
 
 
+def forget_loaded(wh: Warehouse, encoder_ids: list[str]) -> None:
+    """Drop these encoders from this process's loaded ones (a flow's own, once its run ends)."""
+    with _LOADED_LOCK:
+        for encoder_id in encoder_ids:
+            _LOADED.pop(_loaded_key(wh, encoder_id), None)
+
+
 def loaded_encoder(wh: Warehouse, encoder_id: str) -> LoadedEncoder:
     """The encoder `encoder_id`, loaded once per process (and lake)."""
     with _LOADED_LOCK:

@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from warehouse import models
-from warehouse.models import keep_loaded, load_encoder, loaded_encoder
+from warehouse.models import forget_loaded, keep_loaded, load_encoder, loaded_encoder
 
 
 def test_a_task_gets_the_flows_loaded_encoder_and_a_fresh_process_loads_it_once(encoded_warehouse, monkeypatch):
@@ -19,6 +19,8 @@ def test_a_task_gets_the_flows_loaded_encoder_and_a_fresh_process_loads_it_once(
     gesture = loaded_encoder(wh, ids["gesture"])
     assert loaded_encoder(wh, ids["gesture"]) is gesture and loads == [ids["gesture"]]
     assert gesture.encoder_id == ids["gesture"] and gesture.kind.name == "gesture_vqvae"
+    forget_loaded(wh, [flow_side.encoder_id])  # the flow's, at the end of its run: the worker's stays
+    assert [key[2] for key in models._LOADED] == [ids["gesture"]]
 
 
 def test_at_most_a_few_encoders_stay_loaded_the_oldest_go_first(encoded_warehouse, monkeypatch):
