@@ -11,12 +11,16 @@ encoded demo warehouse (`encoded_warehouse`; `encoded_copy` for a test that writ
 (`beat2_warehouse`), and the S3 and PostgreSQL servers of the scale-out tests. The session runs the modules
 that need no flow first, so that the server starts and the encoded warehouse is built, in processes of their
 own, while those run (`pytest_collection_modifyitems`).
+
+With pytest-xdist (`-n 2`, as the README and .ci/run run both tiers) the controller starts the one Prefect server
+and hands its address to the workers; the first worker to need the encoded warehouse starts its build, and the
+others wait for it (tests/encoded_warehouse.py). Workers take whole modules, so a module's fixtures are made
+once, the longest modules first (`MODULE_SECONDS`).
 """
 from __future__ import annotations
 
 import inspect
 import os
-import shutil
 import tempfile
 import warnings
 from pathlib import Path
@@ -84,16 +88,46 @@ _PREFECT_SERVER = pytest.StashKey()
 _ENCODED_BUILD = pytest.StashKey()
 
 
+def _xdist_worker(config) -> bool:
+    return hasattr(config, "workerinput")
+
+
+def _xdist_controller(config) -> bool:
+    return not _xdist_worker(config) and getattr(config.option, "dist", "no") != "no"
+
+
 def pytest_configure(config):
     """Start the session's Prefect server now, so that it comes up while pytest collects and while the tests
     that run no flow run (see `pytest_collection_modifyitems`), on the other core. --collect-only, and
-    GESTUREDB_TEST_PREFECT=lazy, start it only when the first test asks for it."""
+    GESTUREDB_TEST_PREFECT=lazy, start it only when the first test asks for it. An xdist worker uses the
+    controller's server."""
     from tests.servers import PrefectServer
 
+    if _xdist_worker(config):
+        port, db_url = config.workerinput["gesturedb_prefect"]
+        config.stash[_PREFECT_SERVER] = PrefectServer.attached(port, db_url)
+        return
     server = config.stash[_PREFECT_SERVER] = PrefectServer()
     asked = config.option.collectonly or getattr(config.option, "help", False) or getattr(config.option, "version", 0)
-    if not (asked or os.environ.get("GESTUREDB_TEST_PREFECT") == "lazy"):
+    if not (asked or (os.environ.get("GESTUREDB_TEST_PREFECT") == "lazy" and not _xdist_controller(config))):
         server.start()
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):
+    """xdist: each worker gets the controller's Prefect server (started in `pytest_configure`)."""
+    server = node.config.stash[_PREFECT_SERVER]
+    node.workerinput["gesturedb_prefect"] = (server.port, server.db_url)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """xdist: whole modules to a worker (their module fixtures are made once), in the order that
+    `pytest_collection_modifyitems` gives (not xdist's own, by number of tests)."""
+    from xdist.scheduler import LoadFileScheduling
+
+    config.option.loadscopereorder = False
+    return LoadFileScheduling(config, log)
 
 
 def pytest_unconfigure(config):
@@ -117,6 +151,24 @@ def _modules_using(items, fixture: str) -> set[str]:
 # first that reads it: fewer take less time than that process's own imports.
 BACKGROUND_AFTER_TESTS = 50
 
+# Seconds the longest modules take (tier run serially on 2 cores, `--durations=0`), so that xdist workers start
+# them first and no long one is left for the end. Modules not named take less than 5 s.
+MODULE_SECONDS = {
+    "tests/bench/test_benchmarks.py": 72, "tests/warehouse/test_scale_out.py": 61,
+    "tests/warehouse/test_store_and_catalog.py": 39, "tests/flows/test_snapshots.py": 22,
+    "tests/cli/test_demo.py": 21, "tests/evaluation/test_beat.py": 20, "tests/datasets/test_recipes.py": 15,
+    "tests/encoders/test_phase_pae.py": 12, "tests/cli/test_commands.py": 11,
+    "tests/flows/test_train_released.py": 11, "tests/cli/test_startup.py": 11,
+    "tests/flows/test_ingest_bad_input.py": 11, "tests/encoders/test_vqwav2vec_train.py": 10,
+    "tests/warehouse/test_lake.py": 10, "tests/flows/test_train_and_encode.py": 9,
+    "tests/warehouse/test_audio_in_lake.py": 9, "tests/cli/test_atomic_outputs.py": 8,
+    "tests/encoders/test_released.py": 8, "tests/flows/test_ingest.py": 8, "tests/gesturedb/test_torch.py": 7,
+    "tests/flows/test_generate_and_evaluate.py": 7, "tests/search/test_qpgesture.py": 7,
+    "tests/flows/test_ingest_group_commit.py": 6, "tests/cli/test_ingest_layouts.py": 6,
+    "tests/warehouse/test_search_cache.py": 5, "tests/cli/test_snapshot_commands.py": 5,
+    "tests/cli/test_errors.py": 5,
+}
+
 
 @pytest.hookimpl(trylast=True)
 def pytest_collection_modifyitems(session, config, items):
@@ -125,7 +177,8 @@ def pytest_collection_modifyitems(session, config, items):
     warehouse, and last the modules marked `timed`, which measure wall time and so run once nothing else of
     the session's runs beside them. The server starts while the first run; the encoded warehouse is built, in
     a process of its own, while the first two do (GESTUREDB_TEST_BACKGROUND=0: in the test process, when first
-    needed). The server stops when no selected test needs it."""
+    needed). The server stops when no selected test needs it. In an xdist worker the first two runs are one,
+    longest module first, and the encoded warehouse is built once for all workers."""
     flows = _modules_using(items, "prefect_harness")
     if not flows:
         config.stash[_PREFECT_SERVER].stop()
@@ -136,16 +189,32 @@ def pytest_collection_modifyitems(session, config, items):
             [i for i in items if _module_of(i) in flows - encoded - timed],
             [i for i in items if _module_of(i) in encoded - timed],
             [i for i in items if _module_of(i) in timed])
+    worker = _xdist_worker(config)
+    if worker:
+        # The controller's server is up by the time a worker has collected: the modules that need no encoded
+        # warehouse go longest first, whether they run flows or not (a stable sort keeps a module's tests together).
+        def longest_first(run):
+            return sorted(run, key=lambda i: -MODULE_SECONDS.get(_module_of(i), 0))
+
+        runs = (longest_first(runs[0] + runs[1]), [], longest_first(runs[2]), runs[3])
     items[:] = [i for run in runs for i in run]
-    if (runs[2] and len(runs[0]) + len(runs[1]) >= BACKGROUND_AFTER_TESTS and (os.cpu_count() or 1) > 1
+    if (runs[2] and (worker or len(runs[0]) + len(runs[1]) >= BACKGROUND_AFTER_TESTS) and (os.cpu_count() or 1) > 1
             and not config.option.collectonly and os.environ.get("GESTUREDB_TEST_BACKGROUND", "1") != "0"):
-        from tests.encoded_warehouse import Background
+        from tests.encoded_warehouse import Background, Shared
 
         server = config.stash[_PREFECT_SERVER]
+        factory = getattr(config, "_tmp_path_factory", None)
+        if worker:  # one build for every worker: the first to make the folder starts it, the others wait for it
+            root = factory.getbasetemp().parent / "encoded"
+            try:
+                root.mkdir()
+            except FileExistsError:
+                config.stash[_ENCODED_BUILD] = Shared(root)
+                return
+        else:
+            root = factory.mktemp("encoded") if factory else Path(tempfile.mkdtemp(prefix="gesturedb-encoded-"))
         if server.proc is None:
             server.start()
-        factory = getattr(config, "_tmp_path_factory", None)
-        root = factory.mktemp("encoded") if factory else Path(tempfile.mkdtemp(prefix="gesturedb-encoded-"))
         config.stash[_ENCODED_BUILD] = Background(root, server.url)
 
 
@@ -211,7 +280,7 @@ def encoded_copy(encoded_warehouse, tmp_path):
     """A Warehouse in a copy of the encoded warehouse's folder, for a test that writes (the sources stay shared)."""
     from warehouse.store import Warehouse
 
-    shutil.copytree(encoded_warehouse[0] / "wh", tmp_path / "wh")
+    _encoded.copy_lake(encoded_warehouse[0] / "wh", tmp_path / "wh")
     return Warehouse(tmp_path / "wh")
 
 

@@ -7,13 +7,15 @@ first, the session builds it in a process of its own instead, while they run (on
     python -m tests.encoded_warehouse ROOT PREFECT_API_URL
 
 waits for the session's Prefect server, builds, and leaves what the fixture returns besides the folder (the
-encoder ids of the train flow and the encode flow's summary) in ROOT/built.pickle; ROOT/build.log holds its
-output. `Background` is the session's handle on that process.
+encoder ids of the train flow and the encode flow's summary) in ROOT/built.pickle, or the error in
+ROOT/build.failed; ROOT/build.log holds its output. `Background` is the handle of the process that started it;
+`Shared` that of every other pytest-xdist worker of the session, which waits for those files.
 """
 from __future__ import annotations
 
 import os
 import pickle
+import shutil
 import subprocess
 import sys
 import time
@@ -25,8 +27,18 @@ from pipeline.demo.corpus import DemoTake
 # Three train takes, one held-out (test) take of speaker 2, one take of speaker 10.
 ENCODED_TAKES = (DemoTake("2_scott_0_9_9", 2, 20.0, 1), DemoTake("2_scott_0_10_10", 2, 20.0, 2),
                  DemoTake("2_scott_0_1_1", 2, 9.0, 3), DemoTake("10_kieks_0_9_9", 10, 12.0, 4))
-RESULT = "built.pickle"
+RESULT, FAILED = "built.pickle", "build.failed"
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def copy_lake(src: Path, dest: Path) -> Path:
+    """Copy the warehouse folder `src` (one that no process writes) to `dest`, for a test that writes.
+
+    SQLite's -wal and -shm files are left out: the readers of `src` in the session's other worker create and
+    remove them as they open and close it (so they may vanish mid-copy), and they hold no commit, the build
+    having closed the catalog, which folds its log into the file."""
+    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("*.sqlite-wal", "*.sqlite-shm"))
+    return dest
 
 
 def build(root: Path) -> tuple[dict[str, str], object]:
@@ -74,6 +86,31 @@ class Background:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+            (self.root / FAILED).write_text("stopped: the pytest process that started the build ended first\n")
+
+
+class Shared:
+    """The build another worker of this session started in ROOT: `result()` waits for its files."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+
+    def result(self, timeout: float = 900.0) -> tuple[dict[str, str], object]:
+        """The build's ids and summary; RuntimeError when it failed or nothing came in `timeout` seconds."""
+        end = time.monotonic() + timeout
+        while not (self.root / RESULT).is_file():
+            if (self.root / FAILED).is_file():
+                tail = (self.root / "build.log").read_text(errors="replace")[-4000:]
+                raise RuntimeError(f"building the encoded warehouse in another worker's process failed: "
+                                   f"{(self.root / FAILED).read_text().strip()}\n{tail}")
+            if time.monotonic() > end:
+                raise RuntimeError(f"the encoded warehouse in {self.root}: no result after {timeout:.0f} s")
+            time.sleep(0.2)
+        with open(self.root / RESULT, "rb") as f:
+            return pickle.load(f)
+
+    def stop(self) -> None:
+        pass
 
 
 def _wait_for(api_url: str, timeout: float = 300.0) -> None:
@@ -98,9 +135,13 @@ def main(root: Path, api_url: str) -> None:
 
     from flows.settings import flow_settings
 
-    _wait_for(api_url)
-    with temporary_settings(updates={PREFECT_API_URL: api_url}), flow_settings():
-        result = build(root)
+    try:
+        _wait_for(api_url)
+        with temporary_settings(updates={PREFECT_API_URL: api_url}), flow_settings():
+            result = build(root)
+    except BaseException as exc:  # the other workers wait for one of the two files
+        (root / FAILED).write_text(f"{type(exc).__name__}: {exc}\n")
+        raise
     tmp = root / f"{RESULT}.tmp"
     with open(tmp, "wb") as f:
         pickle.dump(result, f)

@@ -93,8 +93,19 @@ class PrefectServer:
         self.proc: subprocess.Popen | None = None
         self.port: int | None = None
         self._ready = False
+        self.owned = True  # False: another process's server (`attached`), which this one neither starts nor stops
+
+    @classmethod
+    def attached(cls, port: int, db_url: str) -> PrefectServer:
+        """The server another process of this session started (the pytest-xdist controller's, for a worker)."""
+        server = cls.__new__(cls)
+        server.folder, server.db_url, server.proc, server.port = None, db_url, None, port
+        server._ready, server.owned = False, False
+        return server
 
     def start(self) -> None:
+        if not self.owned:
+            return
         import flows.settings  # noqa: F401  (its environment, e.g. which server services run, goes to the server)
 
         self.port = _free_port()
@@ -117,7 +128,7 @@ class PrefectServer:
             self.start()
         end, restarts = time.monotonic() + timeout, 0
         while not self._ready:
-            code = self.proc.poll()
+            code = self.proc.poll() if self.proc is not None else None
             if code is not None:  # 3: another process took the port between its choice and uvicorn's bind
                 if code != 3 or restarts == 3:
                     raise RuntimeError(f"the Prefect test server exited {code}:\n{self.log_tail()}")
@@ -137,12 +148,16 @@ class PrefectServer:
         return self.url
 
     def log_tail(self, chars: int = 3000) -> str:
+        if self.folder is None:
+            return "(the server of another process: its log is there)"
         try:
             return (self.folder / "server.log").read_text(errors="replace")[-chars:]
         except OSError:
             return ""
 
     def stop(self) -> None:
+        if not self.owned:
+            return
         if self.proc is not None:
             self.proc.terminate()
             try:

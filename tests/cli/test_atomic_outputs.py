@@ -20,6 +20,7 @@ import pytest
 
 from gesturedb.cli import main
 from tests.conftest import ENCODED_TAKES
+from tests.encoded_warehouse import copy_lake
 from tests.preview.test_preview import chain_bvh, sine_wav
 
 REPO = Path(__file__).resolve().parents[2]
@@ -215,7 +216,7 @@ def searchable(encoded_warehouse, tmp_path_factory):
     """A copy of the encoded warehouse (generate records its runs), and a 9 s query of speaker 2."""
     root = encoded_warehouse[0]
     dest = tmp_path_factory.mktemp("atomic_generate") / "wh"
-    shutil.copytree(root / "wh", dest)
+    copy_lake(root / "wh", dest)
     return dest, root / "src" / "2" / "2_scott_0_1_1.wav"
 
 

@@ -6,11 +6,11 @@ import io
 import json
 import math
 import re
-import shutil
 
 import pytest
 
 from gesturedb.cli import main
+from tests.encoded_warehouse import copy_lake
 
 # BEAT's split of the fixture's takes: speaker 2 takes 1-8 are test, speaker 10 takes 1-4; 9 and up train.
 SPLIT = {"2_scott_0_1_1": "test", "2_scott_0_9_9": "train", "2_scott_0_10_10": "train", "10_kieks_0_9_9": "train"}
@@ -39,7 +39,7 @@ def source_takes(root) -> dict[str, tuple[int, float]]:
 def _copy(encoded_warehouse, tmp_path_factory, name: str):
     root = encoded_warehouse[0]
     dest = tmp_path_factory.mktemp(name) / "wh"
-    shutil.copytree(root / "wh", dest)
+    copy_lake(root / "wh", dest)
     return root, dest
 
 

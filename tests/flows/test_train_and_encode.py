@@ -17,6 +17,7 @@ from schemas.tables import DERIVED_TABLES
 from warehouse.catalog import query
 from warehouse.models import find_encoder, list_encoders
 from tests.conftest import ENCODED_TAKES as TAKES
+from tests.encoded_warehouse import copy_lake
 from warehouse.store import Warehouse
 
 
@@ -122,7 +123,7 @@ def _derived_rows(wh, take_id):
 @pytest.mark.slow
 def test_encode_twice_does_nothing_and_follows_a_reingest(encoded, tmp_path):
     root, _, _, _ = encoded
-    shutil.copytree(root / "wh", tmp_path / "wh")
+    copy_lake(root / "wh", tmp_path / "wh")
     shutil.copytree(root / "src", tmp_path / "src")
     wh = Warehouse(tmp_path / "wh")
     snapshots = _q(wh, "SELECT snapshot_id, commit_message FROM ducklake_snapshots('lake') ORDER BY 1")

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -11,6 +10,7 @@ from gesturedb.cli import main
 from pipeline.demo.corpus import DemoTake, write_demo_corpus
 from pipeline.encoders.gesture_vqvae import VQVAEConfig
 from pipeline.encoders.phase_pae import PAEConfig
+from tests.encoded_warehouse import copy_lake
 from warehouse.catalog import query
 from warehouse.features import all_poses
 from warehouse.models import find_encoder, load_encoder
@@ -61,7 +61,7 @@ def released(encoded_warehouse, tmp_path_factory):
     """A copy of the encoded warehouse with gesture and phase encoders trained by `train --released`."""
     root, _, _, _ = encoded_warehouse
     dest = tmp_path_factory.mktemp("released") / "wh"
-    shutil.copytree(root / "wh", dest)
+    copy_lake(root / "wh", dest)
     assert main(["train", "--warehouse", str(dest), "--released", "--profile", "small", "--kind", "gesture",
                  "--steps", "5", "--quiet"]) == 0
     assert main(["train", "--warehouse", str(dest), "--released", "--profile", "small", "--kind", "phase",

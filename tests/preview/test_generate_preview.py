@@ -5,14 +5,13 @@ Runs on a copy of the session's small encoded warehouse (tests/conftest.py), whi
 """
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 import soundfile as sf
 
 from gesturedb.cli import main
 from pipeline.contract import FPS
+from tests.encoded_warehouse import copy_lake
 from tests.preview.test_preview import check_lengths, dark, decode
 
 
@@ -22,7 +21,7 @@ def test_generate_writes_an_mp4_preview_of_its_bvh_with_the_query_speech(encoded
 
     root = encoded_warehouse[0]
     wh = tmp_path / "wh"
-    shutil.copytree(root / "wh", wh)
+    copy_lake(root / "wh", wh)
     take = root / "src" / "2" / "2_scott_0_1_1"
     wav = take.with_suffix(".wav")
     out, mp4 = tmp_path / "talk.bvh", tmp_path / "talk.mp4"

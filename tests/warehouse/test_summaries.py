@@ -2,10 +2,9 @@
 computed from every frame and step, and a warehouse without them gets them back."""
 from __future__ import annotations
 
-import shutil
-
 import pytest
 
+from tests.encoded_warehouse import copy_lake
 from warehouse.catalog import query
 from warehouse.lake import Replace, commit
 from warehouse.store import Warehouse
@@ -38,7 +37,7 @@ def _close(a: list[dict], b: list[dict]) -> None:
 @pytest.fixture(scope="module")
 def copy(encoded_warehouse, tmp_path_factory):
     dest = tmp_path_factory.mktemp("summaries") / "wh"
-    shutil.copytree(encoded_warehouse[1].root, dest)
+    copy_lake(encoded_warehouse[1].root, dest)
     return Warehouse(dest)
 
 
