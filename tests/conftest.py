@@ -105,7 +105,7 @@ def pytest_configure(config):
 
     if _xdist_worker(config):
         port, db_url = config.workerinput["gesturedb_prefect"]
-        config.stash[_PREFECT_SERVER] = PrefectServer.attached(port, db_url)
+        config.stash[_PREFECT_SERVER] = PrefectServer(attached=(port, db_url))
         return
     server = config.stash[_PREFECT_SERVER] = PrefectServer()
     asked = config.option.collectonly or getattr(config.option, "help", False) or getattr(config.option, "version", 0)

@@ -87,21 +87,14 @@ class PrefectServer:
     machine) while the tests that need no flow run. No Prefect import in this process until `api_url()`.
     """
 
-    def __init__(self) -> None:
-        self.folder = Path(tempfile.mkdtemp(prefix="gesturedb-prefect-"))
-        self.db_url = f"sqlite+aiosqlite:///{self.folder / 'prefect-test.db'}"
+    def __init__(self, attached: tuple[int, str] | None = None) -> None:
+        """A server of this process's own; or, `attached=(port, db_url)`, the one another process of this session
+        started (the pytest-xdist controller's, for a worker), which this one neither starts nor stops."""
+        self.owned = attached is None
+        self.folder = Path(tempfile.mkdtemp(prefix="gesturedb-prefect-")) if self.owned else None
+        self.port, self.db_url = attached or (None, f"sqlite+aiosqlite:///{self.folder / 'prefect-test.db'}")
         self.proc: subprocess.Popen | None = None
-        self.port: int | None = None
         self._ready = False
-        self.owned = True  # False: another process's server (`attached`), which this one neither starts nor stops
-
-    @classmethod
-    def attached(cls, port: int, db_url: str) -> PrefectServer:
-        """The server another process of this session started (the pytest-xdist controller's, for a worker)."""
-        server = cls.__new__(cls)
-        server.folder, server.db_url, server.proc, server.port = None, db_url, None, port
-        server._ready, server.owned = False, False
-        return server
 
     def start(self) -> None:
         if not self.owned:
