@@ -7,9 +7,9 @@ of our reader. Last line: one JSON object.
 
 --frames sets the single take's length (120 fps frames), --takes how many of the demo corpus's takes the
 flow ingests, --demo-seconds a length for each of them instead of their own (about a minute). --quick is a
-seconds-long smoke run (240 frames timed once, 2 demo takes of 3 s); its figures are meaningless. Reads
-nothing from ../shared (all takes are synthetic), so GESTUREDB_SHARED, which points the other benchmarks at
-a shared folder, changes nothing here.
+seconds-long smoke run (240 frames and each commit design timed once, 2 demo takes of 3 s); its figures are
+meaningless. Reads nothing from ../shared (all takes are synthetic), so GESTUREDB_SHARED, which points the other
+benchmarks at a shared folder, changes nothing here.
 """
 from __future__ import annotations
 
@@ -191,7 +191,7 @@ def main() -> None:
         group_n = 2 if args.quick else 8
         write_demo_corpus(tmp / "group", tuple(DemoTake(f"2_scott_0_{20 + i}_{20 + i}", 2, args.frames / 120, 20 + i)
                                                for i in range(group_n)))
-        commits = group_commit(discover_takes(tmp / "group"), tmp)
+        commits = group_commit(discover_takes(tmp / "group"), tmp, repeats)
         storage = audio_storage(process_take(source, IngestOptions()).audio.samples, tmp)
 
         from flows.ingest import run_ingest

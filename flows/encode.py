@@ -12,7 +12,7 @@ from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
-import flows.settings  # noqa: F401  (environment first)
+import flows.settings  # its environment (before torch is imported), and torch_threads
 from flows.runners import current_run_id, describe_task_runner, parse_runner, task_runner, workers_reach_this_prefect
 from pipeline.encoders.registry import check_kind_names, encoder_kind, groups, kinds_of_group
 from warehouse.features import encoder_input, list_takes
@@ -191,6 +191,6 @@ def run_encode(warehouse, workers: int = 0, runner: str = "threads", **kwargs) -
     spec = parse_runner(runner, workers)
     if not spec.is_dask:
         # Takes run in parallel threads; torch's own threads on top of them would oversubscribe the cores.
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) // spec.workers))
+        torch.set_num_threads(flows.settings.torch_threads(spec.workers))
     with flow_settings(), workers_reach_this_prefect(spec):
         return encode.with_options(task_runner=task_runner(spec))(warehouse=str(warehouse), **kwargs)

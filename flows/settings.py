@@ -32,6 +32,18 @@ for _service in ("TASK_RUN_RECORDER", "EVENT_PERSISTER", "EVENT_LOGGER", "TRIGGE
 QUIET_LOGGERS = ("EventsWorker", "prefect.events.clients")
 
 
+def torch_threads(sharing: int = 1) -> int:
+    """Threads for torch in one of `sharing` parallel tasks: OMP_NUM_THREADS when it is set, else every CPU this
+    process may run on, split among them."""
+    # OMP_NUM_THREADS is how a user, a batch scheduler or a test runner that shares the machine limits torch.
+    limit = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if limit.isdigit() and int(limit) > 0:
+        cpus = int(limit)
+    else:  # the CPUs this process may use (Linux), or the machine's
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, cpus // max(1, sharing))
+
+
 def quiet_prefect_logs() -> None:
     """Only errors from the loggers of QUIET_LOGGERS."""
     for name in QUIET_LOGGERS:

@@ -1,7 +1,6 @@
 """Prefect flow `train`: fit (or register) encoders on one split of the warehouse and record them."""
 from __future__ import annotations
 
-import os
 import sys
 import time
 from dataclasses import replace
@@ -10,7 +9,7 @@ from datetime import datetime, timezone
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
-import flows.settings  # noqa: F401  (environment first)
+import flows.settings  # its environment (before torch is imported), and torch_threads
 from flows.runners import current_run_id
 from pipeline.encoders.registry import PROFILES, TrainRequest, check_kind_names, kind_for_training
 from warehouse.features import list_takes, training_set
@@ -35,7 +34,7 @@ def train_encoder(wh: Warehouse, name: str, request: TrainRequest, split: str, s
     steps) under the request's own options; a paper-profile row made so is stored with profile `released`."""
     import torch
 
-    torch.set_num_threads(max(1, os.cpu_count() or 1))  # one model at a time: each uses every core
+    torch.set_num_threads(flows.settings.torch_threads())  # one model at a time: each uses every core
     kind = kind_for_training(name, request)
     preset = (kind.released(request.profile, request.steps)
               if released and kind.released is not None and kind.needs_training_data(request) else {})

@@ -12,7 +12,7 @@ encoded demo warehouse (`encoded_warehouse`; `encoded_copy` for a test that writ
 that need no flow first, so that the server starts and the encoded warehouse is built, in processes of their
 own, while those run (`pytest_collection_modifyitems`).
 
-With pytest-xdist (`-n 2`, as the README and .ci/run run both tiers) the controller starts the one Prefect server
+With pytest-xdist (`-n 2`, as the README and .ci/run run the whole suite) the controller starts the one Prefect server
 and hands its address to the workers; the first worker to need the encoded warehouse starts its build, and the
 others wait for it (tests/encoded_warehouse.py). Workers take whole modules, so a module's fixtures are made
 once, the longest modules first (`MODULE_SECONDS`).
@@ -33,6 +33,12 @@ os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 # idle OpenMP threads sleep instead of spinning: on a busy 2-core machine spinning made training several times
 # slower; on an idle one it changes nothing (it must be set before torch is first imported)
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# Under pytest-xdist the workers split the cores: torch in each worker, and in the processes it starts, gets its
+# share (flows/settings.torch_threads reads this too). On 2 cores and 2 workers a second torch thread only
+# contended: the whole suite took 444 s and 860 CPU-s with it, 393 s and 763 CPU-s without.
+if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, len(os.sched_getaffinity(0))
+                                                      // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))))
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("GESTUREDB_SHARED") or ROOT.parent / "shared")
@@ -259,20 +265,32 @@ def encoded_warehouse(tmp_path_factory, prefect_harness, pytestconfig):
 
     Made once per session; read it, or copy root/wh (`encoded_copy`) to write. When the session has other tests
     to run first, it is built in a process of its own while they run (`pytest_collection_modifyitems`); should
-    that fail, it is built here, so a broken build fails with its own traceback."""
+    that fail, it is built here, so a broken build fails with its own traceback. A test that wrote into it (the
+    other worker may be copying it) is an error at the session's end."""
     from tests.encoded_warehouse import build
+    from warehouse.catalog import query
     from warehouse.store import Warehouse
 
+    def latest_snapshot(wh: Warehouse) -> int:
+        return query(wh, "SELECT max(snapshot_id) AS s FROM snapshots()").column(0)[0].as_py()
+
+    built = None
     background = pytestconfig.stash.get(_ENCODED_BUILD, None)
     if background is not None:
         try:
-            ids, summary = background.result()
-            return background.root, Warehouse(background.root / "wh"), ids, summary
+            built = background.root, *background.result()
         except RuntimeError as exc:
             warnings.warn(f"{exc}\n(building it in the test process instead)", stacklevel=1)
-    root = tmp_path_factory.mktemp("encoded")
-    ids, summary = build(root)
-    return root, Warehouse(root / "wh"), ids, summary
+    if built is None:
+        root = tmp_path_factory.mktemp("encoded")
+        built = root, *build(root)
+    root, ids, summary = built
+    wh = Warehouse(root / "wh")
+    snapshot = latest_snapshot(wh)
+    yield root, wh, ids, summary
+    assert latest_snapshot(wh) == snapshot, (
+        f"a test wrote into the shared encoded warehouse {wh.root} (snapshot {snapshot} is now "
+        f"{latest_snapshot(wh)}): tests that write take `encoded_copy` or copy it with copy_lake")
 
 
 @pytest.fixture

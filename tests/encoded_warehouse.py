@@ -34,10 +34,15 @@ ROOT = Path(__file__).resolve().parents[1]
 def copy_lake(src: Path, dest: Path) -> Path:
     """Copy the warehouse folder `src` (one that no process writes) to `dest`, for a test that writes.
 
-    SQLite's -wal and -shm files are left out: the readers of `src` in the session's other worker create and
-    remove them as they open and close it (so they may vanish mid-copy), and they hold no commit, the build
-    having closed the catalog, which folds its log into the file."""
-    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("*.sqlite-wal", "*.sqlite-shm"))
+    Left out is what the readers of `src` in the session's other worker make and remove while they read, which
+    may vanish mid-copy: SQLite's -wal and -shm files (they hold no commit, the build having closed the catalog,
+    which folds its log into the file), and the lake's cache/ folder (keyed caches a reader rebuilds)."""
+    sqlite_logs = shutil.ignore_patterns("*.sqlite-wal", "*.sqlite-shm")
+
+    def ignore(folder: str, names: list[str]) -> set[str]:
+        return set(sqlite_logs(folder, names)) | ({"cache"} if Path(folder) == src else set())
+
+    shutil.copytree(src, dest, ignore=ignore)
     return dest
 
 

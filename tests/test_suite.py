@@ -30,12 +30,16 @@ def test_a_failed_or_missing_build_is_an_error_naming_it(tmp_path):
         encoded_warehouse.Shared(tmp_path).result(timeout=5)
 
 
-def test_a_copy_leaves_out_the_sqlite_files_its_readers_come_and_go_with(tmp_path):
+def test_a_copy_leaves_out_the_sqlite_logs_and_caches_its_readers_come_and_go_with(tmp_path):
     src = tmp_path / "wh"
     (src / "data").mkdir(parents=True)
-    for name in ("catalog.sqlite", "catalog.sqlite-wal", "catalog.sqlite-shm", "lake.json", "data/a.parquet"):
+    (src / "cache" / "search_db").mkdir(parents=True)
+    (src / "data" / "cache").mkdir()
+    for name in ("catalog.sqlite", "catalog.sqlite-wal", "catalog.sqlite-shm", "lake.json", "data/a.parquet",
+                 "cache/search_db/k.sdb", "data/cache/b.parquet"):
         (src / name).write_text(name)
     dest = encoded_warehouse.copy_lake(src, tmp_path / "copy")
+    # only the lake's own cache/ is left out, not a folder of that name deeper down
     assert sorted(str(p.relative_to(dest)) for p in dest.rglob("*")) == [
-        "catalog.sqlite", "data", "data/a.parquet", "lake.json"]
+        "catalog.sqlite", "data", "data/a.parquet", "data/cache", "data/cache/b.parquet", "lake.json"]
     assert (dest / "catalog.sqlite").read_text() == "catalog.sqlite"

@@ -8,8 +8,8 @@ from warehouse.catalog import query
 
 
 @pytest.mark.slow
-def test_a_speaker_without_database_windows_is_skipped_and_the_others_scored(encoded_warehouse, capsys):
-    _, wh, _, _ = encoded_warehouse
+def test_a_speaker_without_database_windows_is_skipped_and_the_others_scored(encoded_copy, capsys):
+    wh = encoded_copy  # evaluate records its rows
     # database split test: speaker 2 has its 9 s test take (two windows), speaker 10 has no test take at all
     rows = run_evaluate(wh.root, split="train", speakers=[2, 10], db_split="test", methods=["random"],
                         max_seconds=4.0, protocols=["genea"])

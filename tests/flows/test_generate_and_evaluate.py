@@ -9,8 +9,10 @@ import pytest
 
 from flows.generate import GenerateRequest, generate
 from pipeline.formats.bvh import read_bvh
+from tests.encoded_warehouse import copy_lake
 from warehouse.catalog import query
 from warehouse.search_db import choose_encoders, load_matching_database
+from warehouse.store import Warehouse
 
 
 def _q(wh, sql):
@@ -18,8 +20,10 @@ def _q(wh, sql):
 
 
 @pytest.fixture(scope="module")
-def held_out(encoded_warehouse):
-    root, wh, ids, _ = encoded_warehouse
+def held_out(encoded_warehouse, tmp_path_factory):
+    """A copy of the encoded warehouse (generate and evaluate record their runs), its encoder ids, a test take."""
+    root, _, ids, _ = encoded_warehouse
+    wh = Warehouse(copy_lake(root / "wh", tmp_path_factory.mktemp("generate") / "wh"))
     return wh, ids, root / "src" / "2" / "2_scott_0_1_1"
 
 
@@ -103,7 +107,6 @@ def test_a_database_without_the_encoders_output_is_refused(held_out, tmp_path):
     import shutil
 
     from flows.train import run_train
-    from warehouse.store import Warehouse
 
     shutil.copytree(held_out[0].root, tmp_path / "wh")
     other = Warehouse(tmp_path / "wh")
