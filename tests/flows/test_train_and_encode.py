@@ -197,7 +197,7 @@ def test_stats_cli_prints_and_plots(encoded, tmp_path, capsys):
 @pytest.mark.slow
 def test_two_encoder_versions_live_side_by_side(encoded_copy):
     wh = encoded_copy
-    ids = run_train(wh.root, kinds=["gesture"], profile="small", steps=30, seed=1, quiet=True)
+    ids = run_train(wh.root, kinds=["gesture"], profile="small", steps=3, seed=1, quiet=True)  # another version
     first = [e.encoder_id for e in list_encoders(wh) if e.kind == "gesture_vqvae"]
     assert len(first) == 2 and ids["gesture"] == first[-1]
     run_encode(wh.root, kinds=["gesture"], workers=2, quiet=True)
