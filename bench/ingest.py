@@ -1,15 +1,17 @@
 """Ingest throughput: one BEAT-size take stage by stage on one core, and the whole demo corpus via Prefect.
 
 Peer in the same run: the same per-take ingest with the BVH motion block parsed by numpy.loadtxt instead
-of our reader. Last line: one JSON object.
+of our reader. Also timed against the designs before: one commit per take against group commits, and opening a
+lake connection with every LOAD checking the extensions' signatures against only the process's first. Last
+line: one JSON object.
 
     .venv/bin/python bench/ingest.py [--frames 8000] [--takes 9] [--demo-seconds S] [--quick]
 
 --frames sets the single take's length (120 fps frames), --takes how many of the demo corpus's takes the
 flow ingests, --demo-seconds a length for each of them instead of their own (about a minute). --quick is a
-seconds-long smoke run (240 frames and each commit design timed once, 2 demo takes of 3 s); its figures are
-meaningless. Reads nothing from ../shared (all takes are synthetic), so GESTUREDB_SHARED, which points the other
-benchmarks at a shared folder, changes nothing here.
+seconds-long smoke run (240 frames, each commit design and connection timed once, 2 demo takes of 3 s); its
+figures are meaningless. Reads nothing from ../shared (all takes are synthetic), so GESTUREDB_SHARED, which points
+the other benchmarks at a shared folder, changes nothing here.
 """
 from __future__ import annotations
 
@@ -110,6 +112,25 @@ def group_commit(sources, root: Path, repeats: int = 3) -> dict[str, float]:
     return out
 
 
+def connection_open(wh: Warehouse, repeats: int) -> dict[str, float]:
+    """Milliseconds (best of `repeats`) to open a connection to the lake, as every command, flow task thread and
+    reader thread does: each extension file's signature checked on every LOAD (the design before) against
+    checked by the first LOAD of the process only (now)."""
+    import warehouse.lake as lake
+
+    out = {}
+    for name, forget in (("every_load_checked", True), ("checked_once", False)):
+        best = float("inf")
+        for _ in range(repeats):
+            if forget:
+                lake._CHECKED.clear()  # as if no LOAD of this process had checked the files yet
+            t0 = time.perf_counter()
+            lake.connect_lake(wh.location).close()
+            best = min(best, time.perf_counter() - t0)
+        out[name] = best * 1000
+    return out
+
+
 def audio_storage(samples: np.ndarray, root: Path) -> dict[str, float]:
     """Bytes per second of audio and read ms per minute: int16 PCM in Parquet (as audio_pcm stores it, with
     DuckDB's default and with zstd compression) against FLAC (libsndfile), the two candidates for the lake."""
@@ -184,6 +205,7 @@ def main() -> None:
             peer, _ = _best(lambda: _ingest_one(source, wh_peer), repeats=1)
         finally:
             take_mod.read_bvh = real_read
+        connections = connection_open(wh_one, repeats)
         wh_one.close()
         wh_peer.close()
 
@@ -220,6 +242,10 @@ def main() -> None:
     print(f"  one group commit, pyarrow files (now)  {commits['one_group'] * 1000:8.1f} ms   "
           f"{commits['one_per_transaction'] / commits['one_group']:.1f}x faster, "
           f"{commits['one_group_insert'] / commits['one_group']:.1f}x the INSERT group")
+    print(f"open a lake connection: every LOAD checking the extensions' signatures (before) "
+          f"{connections['every_load_checked']:.1f} ms, the first LOAD of a process only (now) "
+          f"{connections['checked_once']:.1f} ms, "
+          f"{connections['every_load_checked'] / connections['checked_once']:.1f}x faster")
     print("audio in the lake, per second of audio / ms to read a minute:")
     for form in ("int16_parquet_snappy", "int16_parquet_zstd", "flac"):
         print(f"  {form:<28} {storage[form + '_bytes_per_s'] / 1000:6.1f} kB/s  "
@@ -239,6 +265,8 @@ def main() -> None:
         "commit_seconds_per_take": {k: round(v, 4) for k, v in commits.items()},
         "ratio_group_vs_one_per_transaction": round(commits["one_per_transaction"] / commits["one_group"], 2),
         "ratio_files_vs_insert_group": round(commits["one_group_insert"] / commits["one_group"], 2),
+        "connection_open_ms": {k: round(v, 1) for k, v in connections.items()},
+        "ratio_connection_checked_once": round(connections["every_load_checked"] / connections["checked_once"], 2),
         "audio_storage": {k: round(v, 2) for k, v in storage.items()}}))
 
 

@@ -57,10 +57,23 @@ def table_ref(table: str, snapshot: int | None = None, alias: str = "") -> str:
     return ref if snapshot is None else f"{ref} AT (VERSION => {int(snapshot)})"
 
 
-def load_extensions(con: duckdb.DuckDBPyConnection, names: tuple[str, ...]) -> None:
-    """LOAD each extension from its wheel; nothing is downloaded."""
-    for name in names:
-        con.execute(f"LOAD '{extension_path(name)}'")
+# DuckDB checks an extension file's signature on every LOAD by hashing the whole file (35 MB each: about 0.17 s of
+# CPU), and every connection is a database of its own that loads its extensions again. A file that a LOAD of
+# this process has checked is loaded unchecked afterwards (13 ms). Allowing unsigned files on those later
+# connections gives SQL run there no power it lacks: it can already read and write every file this user can.
+_CHECKED: set[Path] = set()
+
+
+def extension_connection(names: tuple[str, ...]) -> duckdb.DuckDBPyConnection:
+    """A new DuckDB connection with each extension of `names` loaded from its wheel (nothing is downloaded); a
+    file's signature is checked by its first load in this process."""
+    paths = [extension_path(name) for name in names]
+    checked = all(p in _CHECKED for p in paths)
+    con = duckdb.connect(config={"allow_unsigned_extensions": "true"} if checked else {})
+    for path in paths:
+        con.execute(f"LOAD '{path}'")
+    _CHECKED.update(paths)
+    return con
 
 
 def _sql_type(t: pa.DataType) -> str:
@@ -88,8 +101,7 @@ def connect_lake(location: LakeLocation, create: bool = False, read_only: bool =
 
     `snapshot` (id) or `at` (timestamp) attach the lake as it was then (read-only).
     """
-    con = duckdb.connect()
-    load_extensions(con, location.extensions)
+    con = extension_connection(location.extensions)
     if location.sqlite_file is not None:
         location.sqlite_file.parent.mkdir(parents=True, exist_ok=True)
     if location.is_local:

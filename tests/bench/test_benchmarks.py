@@ -136,6 +136,9 @@ def check_ingest(s: dict, out: str) -> None:
     assert commits["one_per_transaction"] > 0 and commits["one_group"] > 0
     assert quotient(s["ratio_group_vs_one_per_transaction"], commits["one_per_transaction"], commits["one_group"],
                     (4, 4, 2))
+    opens = s["connection_open_ms"]
+    assert opens["every_load_checked"] > 0 and opens["checked_once"] > 0
+    assert quotient(s["ratio_connection_checked_once"], opens["every_load_checked"], opens["checked_once"], (1, 1, 2))
     for form in ("int16_parquet_snappy", "int16_parquet_zstd", "flac"):
         assert s["audio_storage"][f"{form}_bytes_per_s"] > 0 and s["audio_storage"][f"{form}_read_ms_per_min"] > 0
 

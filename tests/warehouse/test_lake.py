@@ -30,6 +30,35 @@ def test_extensions_load_from_their_wheels_for_this_duckdb():
     assert "ducklake" in loaded
 
 
+def test_an_extension_file_is_signature_checked_by_its_first_load_in_a_process(tmp_path, monkeypatch):
+    import warehouse.lake as lake
+
+    monkeypatch.setattr(lake, "_CHECKED", set())  # as in a process that has loaded nothing yet
+    genuine = extension_path("ducklake")
+    tampered = tmp_path / "tampered.duckdb_extension"
+    data = bytearray(genuine.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one byte of the code changed: its signature no longer matches
+    tampered.write_bytes(bytes(data))
+    monkeypatch.setattr(lake, "extension_path", lambda name: tampered if name == "tampered" else genuine)
+    with pytest.raises(duckdb.Error, match="signature"):
+        lake.extension_connection(("tampered",))
+    assert lake._CHECKED == set()  # refused, so not trusted later either
+    with pytest.raises(duckdb.Error, match="signature"):
+        lake.extension_connection(("tampered",))
+
+    def unsigned_allowed(con) -> bool:
+        return con.execute("SELECT current_setting('allow_unsigned_extensions')").fetchone()[0]
+
+    first, second = lake.extension_connection(("ducklake",)), lake.extension_connection(("ducklake",))
+    assert (unsigned_allowed(first), unsigned_allowed(second)) == (False, True)  # checked once, then trusted
+    for con in (first, second):
+        loaded = {r[0] for r in con.execute("SELECT extension_name FROM duckdb_extensions() WHERE loaded").fetchall()}
+        assert "ducklake" in loaded
+    # a connection that also needs a file no load has checked yet checks every one: the tampered file is refused
+    with pytest.raises(duckdb.Error, match="signature"):
+        lake.extension_connection(("ducklake", "tampered"))
+
+
 def test_every_schema_table_exists_with_lists_for_fixed_arrays(tmp_path):
     con = connect_lake(LakeLocation.local(tmp_path / "wh"), create=True)
     tables = {r[0] for r in con.execute("SELECT table_name FROM duckdb_tables() WHERE database_name = 'lake'")
