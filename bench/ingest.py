@@ -116,7 +116,7 @@ def connection_open(wh: Warehouse, repeats: int) -> dict[str, float]:
     """Milliseconds (best of `repeats`) to open a connection to the lake, as every command, flow task thread and
     reader thread does: each extension file's signature checked on every LOAD (the design before) against
     checked by the first LOAD of the process only (now)."""
-    import warehouse.lake as lake
+    from warehouse import lake
 
     out = {}
     for name, forget in (("every_load_checked", True), ("checked_once", False)):

@@ -31,7 +31,7 @@ def test_extensions_load_from_their_wheels_for_this_duckdb():
 
 
 def test_an_extension_file_is_signature_checked_by_its_first_load_in_a_process(tmp_path, monkeypatch):
-    import warehouse.lake as lake
+    from warehouse import lake
 
     monkeypatch.setattr(lake, "_CHECKED", set())  # as in a process that has loaded nothing yet
     genuine = extension_path("ducklake")
