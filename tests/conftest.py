@@ -37,8 +37,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 # share (flows/settings.torch_threads reads this too). On 2 cores and 2 workers a second torch thread only
 # contended: the whole suite took 444 s and 860 CPU-s with it, 393 s and 763 CPU-s without.
 if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
-    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, len(os.sched_getaffinity(0))
-                                                      // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))))
+    from flows.settings import torch_threads
+
+    os.environ.setdefault("OMP_NUM_THREADS", str(torch_threads(int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))))
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("GESTUREDB_SHARED") or ROOT.parent / "shared")
