@@ -158,7 +158,7 @@ def _modules_using(items, fixture: str) -> set[str]:
 # first that reads it: fewer take less time than that process's own imports.
 BACKGROUND_AFTER_TESTS = 50
 
-# Seconds the longest modules take (tier run serially on 2 cores, `--durations=0`), so that xdist workers start
+# Seconds the longest modules take (the slow tier run serially on 2 cores, `--durations=0`), so that xdist workers start
 # them first and no long one is left for the end. Modules not named take less than 5 s.
 MODULE_SECONDS = {
     "tests/bench/test_benchmarks.py": 72, "tests/warehouse/test_scale_out.py": 61,
@@ -289,9 +289,9 @@ def encoded_warehouse(tmp_path_factory, prefect_harness, pytestconfig):
     wh = Warehouse(root / "wh")
     snapshot = latest_snapshot(wh)
     yield root, wh, ids, summary
-    assert latest_snapshot(wh) == snapshot, (
-        f"a test wrote into the shared encoded warehouse {wh.root} (snapshot {snapshot} is now "
-        f"{latest_snapshot(wh)}): tests that write take `encoded_copy` or copy it with copy_lake")
+    after = latest_snapshot(wh)
+    assert after == snapshot, (f"a test wrote into the shared encoded warehouse {wh.root} (snapshot {snapshot} is "
+                               f"now {after}): tests that write take `encoded_copy` or copy it with copy_lake")
 
 
 @pytest.fixture

@@ -104,12 +104,9 @@ def test_masks_and_substitution(held_out):
 
 @pytest.mark.slow
 def test_a_database_without_the_encoders_output_is_refused(held_out, tmp_path):
-    import shutil
-
     from flows.train import run_train
 
-    shutil.copytree(held_out[0].root, tmp_path / "wh")
-    other = Warehouse(tmp_path / "wh")
+    other = Warehouse(copy_lake(held_out[0].root, tmp_path / "wh"))
     new_id = run_train(other.root, kinds=["gesture"], steps=1, seed=3, quiet=True)["gesture"]  # any new encoder
     with pytest.raises(ValueError, match=f"{new_id}.*gesturedb encode"):
         load_matching_database(other, [2], "train", choose_encoders(other, {"gesture": new_id}))
@@ -207,14 +204,10 @@ def test_evaluate_scores_every_protocol_and_stores_its_parameters(held_out, caps
 
 @pytest.mark.slow
 def test_an_older_evaluations_table_gets_the_new_columns(held_out, tmp_path):
-    import shutil
-
     from flows.evaluate import write_evaluations
     from schemas.tables import EVALUATIONS
-    from warehouse.store import Warehouse
 
-    shutil.copytree(held_out[0].root, tmp_path / "wh")
-    old = Warehouse(tmp_path / "wh")
+    old = Warehouse(copy_lake(held_out[0].root, tmp_path / "wh"))
     con = old.connection()
     v1 = [n for n, _, _ in EVALUATIONS.columns[:17]]  # the v1 table ended at hellinger
     con.execute("BEGIN")
